@@ -1,0 +1,5 @@
+import sys
+
+from cadret.cli import main
+
+sys.exit(main())
