@@ -1,0 +1,160 @@
+"""ShapeNet catalogs: walk a ShapeNetCore v1 or v2 folder into CAD entries with category names.
+
+Layouts (METHOD.md section 7):
+- v2: ``<root>/<synset>/<model_id>/models/model_normalized.obj``
+- v1: ``<root>/<synset>/<model_id>/model.obj``
+
+Category names come from the bundled ``shapenet_synsets.json`` (the 55 ShapeNetCore
+categories); a ``taxonomy.json`` (list of {synsetId, name, children}) at the root, when
+present, names the synsets outside those 55.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+_SYNSET_RE = re.compile(r"^\d{8}$")
+V2_MESH = Path("models") / "model_normalized.obj"
+V1_MESH = Path("model.obj")
+
+
+@dataclass(frozen=True)
+class CadEntry:
+    """One CAD model of a catalog.
+
+    Attributes:
+        cad_id: ``"<synset>/<model_id>"``.
+        synset: 8-digit WordNet synset id of the category.
+        model_id: the model folder name.
+        category: short category name (``"chair"``), or the synset id when unknown.
+        mesh_path: path of the OBJ file.
+    """
+
+    cad_id: str
+    synset: str
+    model_id: str
+    category: str
+    mesh_path: Path
+
+    @property
+    def model_dir(self) -> Path:
+        """The model's folder ``<root>/<synset>/<model_id>``."""
+        parent = self.mesh_path.parent
+        return parent.parent if parent.name == "models" else parent
+
+    @property
+    def solid_binvox_path(self) -> Path:
+        """Where ShapeNet v2 keeps the solid binvox of this model (may not exist)."""
+        return self.model_dir / "models" / "model_normalized.solid.binvox"
+
+
+@functools.lru_cache(maxsize=1)
+def _bundled() -> tuple[dict[str, str], dict[str, str]]:
+    """Returns ({synset: name}, {lower-case name or alias: synset}) of the bundled table."""
+    path = Path(__file__).with_name("shapenet_synsets.json")
+    table = json.loads(path.read_text(encoding="utf-8"))["synsets"]
+    names = {s: v["name"] for s, v in table.items()}
+    lookup: dict[str, str] = {}
+    for synset, entry in table.items():
+        for alias in entry.get("aliases", []):
+            lookup.setdefault(alias.lower(), synset)
+    for synset, name in names.items():
+        lookup[name.lower()] = synset  # names win over aliases
+    return names, lookup
+
+
+def read_taxonomy(path: str | os.PathLike) -> dict[str, str]:
+    """Returns {synset: short name} from a ShapeNet ``taxonomy.json``.
+
+    The short name is the first comma-separated word of the taxonomy name
+    (``"chair"`` from ``"chair"``, ``"airplane"`` from ``"airplane,aeroplane,plane"``).
+    """
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read taxonomy {p}: {exc}") from exc
+    if not isinstance(data, list):
+        raise ValueError(f"taxonomy {p} must be a list of {{synsetId, name}} entries")
+    out: dict[str, str] = {}
+    for entry in data:
+        if isinstance(entry, dict) and "synsetId" in entry and "name" in entry:
+            out[str(entry["synsetId"])] = str(entry["name"]).split(",")[0].strip()
+    return out
+
+
+def synset_name(synset: str, taxonomy: dict[str, str] | None = None) -> str:
+    """Returns the short category name of a synset.
+
+    The bundled names of the 55 ShapeNetCore categories win, so that a category is spelled
+    the same whether or not a taxonomy is present (the taxonomy would say "ashcan" for the
+    trash bin); ``taxonomy`` names every other synset (ShapeNet sub-categories, v1 extras).
+
+    Raises:
+        ValueError: the synset is in neither table.
+    """
+    names, _ = _bundled()
+    if synset in names:
+        return names[synset]
+    if taxonomy and synset in taxonomy:
+        return taxonomy[synset]
+    raise ValueError(f"unknown ShapeNet synset `synset`={synset!r}")
+
+
+def resolve_category(name_or_synset: str) -> str:
+    """Returns the synset id of a category given by synset id, name or alias (case-insensitive).
+
+    >>> resolve_category("Chair"), resolve_category("couch"), resolve_category("04379243")
+    ('03001627', '04256520', '04379243')
+    """
+    key = str(name_or_synset).strip()
+    names, lookup = _bundled()
+    if key in names:
+        return key
+    if key.lower() in lookup:
+        return lookup[key.lower()]
+    if _SYNSET_RE.match(key):
+        return key  # an 8-digit synset outside the 55 core categories is still a valid id
+    raise ValueError(f"unknown category {name_or_synset!r}: not a ShapeNet synset id, name or alias")
+
+
+def read_catalog(root: str | os.PathLike) -> list[CadEntry]:
+    """Returns the CAD entries of a ShapeNet v1 or v2 folder, sorted by ``cad_id``.
+
+    A model folder counts when it holds ``models/model_normalized.obj`` (v2) or ``model.obj``
+    (v1); other folders and files are ignored.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder.
+    """
+    base = Path(root)
+    if not base.is_dir():
+        raise FileNotFoundError(f"ShapeNet folder {base} does not exist")
+    taxonomy_path = base / "taxonomy.json"
+    taxonomy = read_taxonomy(taxonomy_path) if taxonomy_path.is_file() else None
+    entries: list[CadEntry] = []
+    for synset_dir in base.iterdir():
+        if not (synset_dir.is_dir() and _SYNSET_RE.match(synset_dir.name)):
+            continue
+        synset = synset_dir.name
+        try:
+            category = synset_name(synset, taxonomy)
+        except ValueError:
+            category = synset
+        for model_dir in synset_dir.iterdir():
+            if not model_dir.is_dir():
+                continue
+            for rel in (V2_MESH, V1_MESH):
+                mesh = model_dir / rel
+                if mesh.is_file():
+                    entries.append(
+                        CadEntry(f"{synset}/{model_dir.name}", synset, model_dir.name, category, mesh)
+                    )
+                    break
+    entries.sort(key=lambda e: e.cad_id)
+    return entries

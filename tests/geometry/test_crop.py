@@ -1,0 +1,118 @@
+"""Crops to oriented boxes: padding margin, rigid-motion invariance, empty crops, mesh crops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from geometry import (
+    GridSpec,
+    OrientedBox,
+    crop_mesh_points,
+    crop_points,
+    placement,
+    voxelize_crop,
+    voxelize_mesh,
+)
+from geometry.box import quaternion_to_matrix
+from geometry.grid import iou
+from geometry.placement import apply_transform
+
+
+def test_crop_keeps_exactly_the_padded_box():
+    rng = np.random.default_rng(0)
+    box = OrientedBox.from_yaw([1.0, 2.0, 0.5], [1.0, 0.5, 2.0], 0.7, up="z")
+    spec = GridSpec()
+    pts = box.box_to_world(rng.uniform(-1.5, 1.5, size=(20000, 3)) * box.extents)
+    local = crop_points(pts, box, spec)
+    half = box.extents / 2 + spec.margin(box.extents)
+    assert len(local) > 0 and np.all(np.abs(local) <= half + 1e-12)
+    # everything the crop dropped lies outside the padded box
+    inside = np.all(np.abs(box.world_to_box(pts)) < half - 1e-9, axis=1)
+    assert inside.sum() <= len(local)
+    grid = voxelize_crop(pts, box, spec)
+    # every kept point has a voxel: nothing is lost between crop and voxelisation
+    assert grid.count > 0 and grid.occupancy[0].any() and grid.occupancy[-1].any()
+
+
+def test_rigid_motion_of_points_and_box_leaves_crop_unchanged():
+    rng = np.random.default_rng(1)
+    spec = GridSpec()
+    for _ in range(5):
+        box = OrientedBox.from_quaternion(rng.normal(size=3), rng.uniform(0.3, 2.0, 3), rng.normal(size=4))
+        pts = box.box_to_world(rng.uniform(-0.7, 0.7, size=(5000, 3)) * box.extents)
+        r = quaternion_to_matrix(rng.normal(size=4))
+        t = rng.normal(size=3) * 5
+        moved_pts = pts @ r.T + t
+        moved_box = OrientedBox(r @ box.center + t, box.extents, r @ box.rotation)
+        a = voxelize_crop(pts, box, spec)
+        b = voxelize_crop(moved_pts, moved_box, spec)
+        assert np.array_equal(a.occupancy, b.occupancy)
+        np.testing.assert_array_equal(a.scale, b.scale)
+
+
+def test_empty_crop_reported_as_empty():
+    box = OrientedBox([0, 0, 0], [1, 1, 1], np.eye(3))
+    far = np.full((100, 3), 50.0)
+    assert crop_points(far, box).shape == (0, 3)
+    grid = voxelize_crop(far, box)
+    assert grid.is_empty and grid.count == 0
+    assert voxelize_crop(np.zeros((0, 3)), box).is_empty
+
+
+def test_crop_rejects_bad_points():
+    box = OrientedBox([0, 0, 0], [1, 1, 1], np.eye(3))
+    with pytest.raises(ValueError, match="points_world"):
+        crop_points(np.zeros((10, 2)), box)
+
+
+def test_crop_mesh_points_match_mesh_voxels():
+    """Dense surface samples of a mesh crop voxelise like the surface voxeliser."""
+    mesh = trimesh.creation.box(extents=(1.0, 0.8, 0.6))
+    box = OrientedBox([0, 0, 0], [1.0, 0.8, 0.6], np.eye(3))
+    spec = GridSpec()
+    local = crop_mesh_points(mesh, box, spec, density=8.0, seed=0)
+    again = crop_mesh_points(mesh, box, spec, density=8.0, seed=0)
+    assert np.array_equal(local, again)  # deterministic
+    from geometry import voxelize_points
+
+    # the samples on the max faces land in the first padding layer; compare the inner block
+    sampled = voxelize_points(local * (1 - 1e-9), box.extents, spec).occupancy
+    surface = voxelize_mesh(mesh, spec, solid=False).occupancy
+    assert iou(sampled, surface) > 0.95
+
+
+def test_crop_mesh_points_outside_box_is_empty():
+    mesh = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    box = OrientedBox([10, 0, 0], [1.0, 1.0, 1.0], np.eye(3))
+    assert crop_mesh_points(mesh, box).shape == (0, 3)
+
+
+def test_placement_maps_cad_box_onto_scan_box():
+    rng = np.random.default_rng(3)
+    cad_lo, cad_hi = np.array([-0.3, -0.2, -0.25]), np.array([0.3, 0.45, 0.2])
+    cad_center, cad_ext = (cad_lo + cad_hi) / 2, cad_hi - cad_lo
+    scan_box = OrientedBox.from_yaw([2.0, 1.0, 0.4], [0.6, 0.9, 0.5], 1.1, up="z")
+    m = placement(cad_center, cad_ext, scan_box)
+    signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=float)
+    cad_corners = cad_lo + signs * cad_ext
+    np.testing.assert_allclose(apply_transform(m, cad_corners), scan_box.corners(), atol=1e-12)
+    # a CAD point at its box centre goes to the scan box centre
+    np.testing.assert_allclose(apply_transform(m, cad_center[None]), scan_box.center[None], atol=1e-12)
+    with pytest.raises(ValueError, match="cad_extents"):
+        placement(cad_center, [0.1, 0.0, 0.1], scan_box)
+    del rng
+
+
+def test_voxelize_crop_equals_crop_then_voxelize_with_nan_rows():
+    from geometry import voxelize_points
+
+    rng = np.random.default_rng(4)
+    box = OrientedBox.from_yaw([0.2, 0.1, 0.0], [1.0, 0.7, 0.4], 0.3, up="z")
+    pts = rng.uniform(-1, 1, size=(20000, 3))
+    pts[::97] = np.nan
+    with np.errstate(invalid="ignore"):
+        one = voxelize_crop(pts, box)
+        two = voxelize_points(crop_points(pts, box), box.extents)
+    assert np.array_equal(one.occupancy, two.occupancy) and not one.is_empty

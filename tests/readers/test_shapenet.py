@@ -1,0 +1,70 @@
+"""ShapeNet catalogs (v1 and v2 layouts), bundled synset names, taxonomy override, lookups."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from readers.shapenet import read_catalog, read_taxonomy, resolve_category, synset_name
+
+
+def test_bundled_table_has_the_55_core_categories(realdata):
+    from readers.shapenet import _bundled
+
+    names, _ = _bundled()
+    assert len(names) == 55
+    # same synsets as the pytorch3d v2 dictionary (a public copy of the ShapeNetCore list)
+    reference = json.loads((realdata / "shapenet-meta" / "shapenet_synset_dict_v2.json").read_text())
+    assert set(names) == set(reference)
+
+
+def test_names_and_resolution():
+    assert synset_name("03001627") == "chair"
+    assert synset_name("02747177") == "trash bin"
+    assert resolve_category("chair") == "03001627"
+    assert resolve_category("Trash Can") == "02747177"
+    assert resolve_category("couch") == "04256520"
+    assert resolve_category("04379243") == "04379243"
+    with pytest.raises(ValueError, match="category"):
+        resolve_category("spaceship")
+    with pytest.raises(ValueError, match="synset"):
+        synset_name("12345678")
+
+
+def test_real_v2_catalog(realdata):
+    entries = read_catalog(realdata / "shapenet-v2")
+    assert [e.cad_id for e in entries] == sorted(e.cad_id for e in entries)
+    assert len(entries) == 6
+    cats = sorted({e.category for e in entries})
+    assert cats == ["chair", "table", "trash bin"]
+    for e in entries:
+        assert e.cad_id == f"{e.synset}/{e.model_id}"
+        assert e.mesh_path.is_file() and e.mesh_path.name == "model_normalized.obj"
+        assert e.solid_binvox_path.is_file()
+
+
+def test_v1_layout_and_taxonomy(tmp_path, realdata):
+    for synset, model in [("03001627", "b"), ("03001627", "a"), ("99999999", "x"), ("04379243", "t")]:
+        d = tmp_path / synset / model
+        d.mkdir(parents=True)
+        (d / "model.obj").write_text("v 0 0 0\n")
+    (tmp_path / "03001627" / "no_mesh").mkdir()
+    (tmp_path / "README").write_text("not a synset")
+    entries = read_catalog(tmp_path)
+    assert [e.cad_id for e in entries] == ["03001627/a", "03001627/b", "04379243/t", "99999999/x"]
+    assert entries[-1].category == "99999999"  # unknown synset: the id stands in
+    # a taxonomy at the root names synsets outside the 55 core categories
+    (tmp_path / "taxonomy.json").write_text(
+        json.dumps([{"synsetId": "99999999", "name": "widget,gadget", "children": []},
+                    {"synsetId": "04379243", "name": "table", "children": []}])
+    )
+    entries = read_catalog(tmp_path)
+    assert entries[-1].category == "widget" and entries[2].category == "table"
+    real = read_taxonomy(realdata / "shapenet-meta" / "taxonomy.json")
+    assert real["03001627"] == "chair" and len(real) > 300
+
+
+def test_missing_root(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        read_catalog(tmp_path / "absent")
