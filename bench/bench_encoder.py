@@ -1,0 +1,77 @@
+"""Encoder throughput (objects/s) at batch 1 and 64 on a fixed number of CPU threads.
+
+Usage: nice .venv/bin/python bench/bench_encoder.py [--threads 2] [--rounds 7]
+
+Prints, per architecture, the parameter count and the median (and best) objects/s of an
+eval-mode, no-grad forward pass on random 32^3 grids, including the bool -> float conversion
+that ``embed_numpy`` does. Architectures are timed interleaved, round by round, so a busy
+shared machine slows them alike and the ratio stays meaningful.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from model.encoder import Encoder, EncoderConfig  # noqa: E402
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--archs", nargs="+", default=["paper", "fast"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(0)
+    grids = rng.random((64, 32, 32, 32)) > 0.8
+    scale = torch.from_numpy(rng.random((64, 3)).astype(np.float32))
+
+    encoders = {}
+    for arch in args.archs:
+        torch.manual_seed(0)
+        encoders[arch] = Encoder(EncoderConfig(arch)).eval()
+
+    def forward(enc: Encoder, batch: int) -> None:
+        occ = torch.from_numpy(grids[:batch]).float()
+        enc(occ, scale[:batch])
+
+    # batch 1 is timed over 16 objects per round to get above timer resolution
+    per_round = {1: 16, 64: 64}
+    times: dict[tuple[str, int], list[float]] = {(a, b): [] for a in encoders for b in per_round}
+    with torch.inference_mode():
+        for enc in encoders.values():  # warm-up: oneDNN primitive creation
+            forward(enc, 1)
+            forward(enc, 64)
+        for _ in range(args.rounds):
+            for arch, enc in encoders.items():
+                for batch, objects in per_round.items():
+                    start = time.perf_counter()
+                    for _ in range(objects // batch):
+                        forward(enc, batch)
+                    times[(arch, batch)].append((time.perf_counter() - start) / objects)
+
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, rounds {args.rounds}")
+    print(f"{'arch':<8}{'params':>12}{'batch':>7}{'median obj/s':>15}{'best obj/s':>12}")
+    median = {}
+    for (arch, batch), ts in times.items():
+        median[(arch, batch)] = 1.0 / statistics.median(ts)
+        print(f"{arch:<8}{encoders[arch].num_parameters():>12,}{batch:>7}"
+              f"{median[(arch, batch)]:>15.0f}{1.0 / min(ts):>12.0f}")
+    if "paper" in encoders and "fast" in encoders:
+        for batch in per_round:
+            ratio = median[("fast", batch)] / median[("paper", batch)]
+            print(f"fast / paper at batch {batch}: {ratio:.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,269 @@
+"""Siamese 3D CNN encoder: occupancy grid + scale vector -> L2-normalised embedding.
+
+One network embeds scan crops and CADs alike (METHOD.md section 3). Two architectures are
+configurations of the same module:
+
+- ``"paper"``: the authors' network, layer for layer: BatchNorm3d(1) on the input; three
+  downscale blocks (Conv3d without bias, BatchNorm3d, ReLU) 1->32 (k8 s2 p3), 32->64
+  (k4 s2 p1), 64->128 (k4 s2 p1), each followed by two residual blocks (conv3-BN-ReLU-conv3-BN,
+  add, ReLU); flatten (128 x 4^3 = 8,192), concatenate the scale, Linear -> 128. About
+  4.05 M parameters and about 0.96 G multiply-adds per object at 32^3.
+- ``"fast"``: the same kind of network made lean for CPUs: a cheap stride-2 stem with 16
+  channels, the residual blocks moved to the coarse 8^3 and 4^3 grids (one each), where a
+  3x3x3 convolution costs 8x and 64x less than at 16^3. About 0.07 G multiply-adds per
+  object; see ``docs/benchmarks/model.md`` for the measured throughput.
+
+Grids are ``[x, y, z]`` in the box frame (docs/ARCHITECTURE.md); the scale vector is the
+unit-norm box extents, so the network sees proportions through ``scale`` only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = ["ARCHS", "EncoderConfig", "Encoder", "embed_numpy"]
+
+
+@dataclass(frozen=True)
+class _Stage:
+    """One downscale block (conv k/s/p to ``channels``, BN, ReLU) then ``blocks`` residual blocks."""
+
+    channels: int
+    kernel: int
+    stride: int
+    padding: int
+    blocks: int
+
+
+@dataclass(frozen=True)
+class _Arch:
+    """A named architecture: optional input BatchNorm3d(1) and three stride-2 stages."""
+
+    input_norm: bool
+    stages: tuple[_Stage, ...]
+
+
+# Each architecture divides the grid by 8 (three stride-2 stages), so the final grid is R / 8.
+ARCHS: dict[str, _Arch] = {
+    # the authors' network (METHOD.md section 3)
+    "paper": _Arch(
+        input_norm=True,
+        stages=(_Stage(32, 8, 2, 3, 2), _Stage(64, 4, 2, 1, 2), _Stage(128, 4, 2, 1, 2)),
+    ),
+    # lean CPU variant: no residual block at 16^3 (where a 3^3 conv costs 8x more than at
+    # 8^3), 16/32/64 channels; no input BN: on a 0/1 grid it is an affine map that the
+    # first conv's BN absorbs, yet it costs a full pass over the 32^3 input
+    "fast": _Arch(
+        input_norm=False,
+        stages=(_Stage(16, 4, 2, 1, 0), _Stage(32, 4, 2, 1, 1), _Stage(64, 4, 2, 1, 1)),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Hyper-parameters that fully determine the encoder's architecture (not its weights).
+
+    Attributes:
+        arch: ``"paper"`` (the authors' network) or ``"fast"`` (the lean CPU variant).
+        embed_dim: size E of the L2-normalised embedding.
+        resolution: grid size R (occupancy is R^3); a multiple of 8, at least 8.
+        scale_dim: length of the scale vector concatenated before the final Linear layer.
+    """
+
+    arch: str
+    embed_dim: int = 128
+    resolution: int = 32
+    scale_dim: int = 3
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHS:
+            raise ValueError(f"EncoderConfig.arch must be one of {sorted(ARCHS)}, got {self.arch!r}")
+        for name, low in (("embed_dim", 1), ("resolution", 8), ("scale_dim", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"EncoderConfig.{name} must be an int >= {low}, got {value!r}")
+        if self.resolution % 8:
+            raise ValueError(
+                f"EncoderConfig.resolution must be a multiple of 8 (three stride-2 stages), "
+                f"got {self.resolution}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the configuration as a JSON-serialisable dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EncoderConfig:
+        """Build a configuration from :meth:`to_dict` output; unknown keys are an error."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"encoder config must be a mapping, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"encoder config has unknown keys {unknown}; known: {sorted(known)}")
+        if "arch" not in data:
+            raise ValueError("encoder config lacks the required key 'arch'")
+        return cls(**dict(data))
+
+
+class _ResidualBlock(nn.Module):
+    """conv3-BN-ReLU-conv3-BN, add the input, ReLU; (B, C, D, D, D) -> same shape."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv3d(channels, channels, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm3d(channels)
+        self.conv2 = nn.Conv3d(channels, channels, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm3d(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.bn1(self.conv1(x)))
+        return F.relu(self.bn2(self.conv2(y)) + x)
+
+
+def _downscale(cin: int, stage: _Stage) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv3d(cin, stage.channels, stage.kernel, stage.stride, stage.padding, bias=False),
+        nn.BatchNorm3d(stage.channels),
+        nn.ReLU(inplace=True),
+    )
+
+
+class Encoder(nn.Module):
+    """Siamese 3D CNN: (occupancy (B,R,R,R) float, scale (B,scale_dim)) -> (B,E) unit vectors."""
+
+    def __init__(self, config: EncoderConfig) -> None:
+        super().__init__()
+        if not isinstance(config, EncoderConfig):
+            raise ValueError(f"`config` must be an EncoderConfig, got {type(config).__name__}")
+        self.config = config
+        arch = ARCHS[config.arch]
+        self.input_norm = nn.BatchNorm3d(1) if arch.input_norm else nn.Identity()
+        layers: list[nn.Module] = []
+        cin = 1
+        for stage in arch.stages:
+            layers.append(_downscale(cin, stage))
+            layers.extend(_ResidualBlock(stage.channels) for _ in range(stage.blocks))
+            cin = stage.channels
+        self.features = nn.Sequential(*layers)
+        side = config.resolution // 8
+        self.flat_dim = cin * side**3
+        self.head = nn.Linear(self.flat_dim + config.scale_dim, config.embed_dim)
+        # channels-last 3-D convolutions are 10-20% faster with oneDNN on CPU (measured);
+        # load_state_dict and .to(device) keep this memory format
+        self.to(memory_format=torch.channels_last_3d)
+
+    def forward(self, occupancy: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """Return L2-normalised embeddings (B, E).
+
+        Args:
+            occupancy: (B, R, R, R) or (B, 1, R, R, R) floating tensor, 1 = occupied.
+            scale: (B, scale_dim) floating tensor (unit-norm box extents).
+        """
+        x = self._check_inputs(occupancy, scale)
+        x = x.contiguous(memory_format=torch.channels_last_3d)  # (B, 1, R, R, R)
+        x = self.features(self.input_norm(x))  # (B, C, R/8, R/8, R/8)
+        # flatten in (C, D, H, W) order whatever the memory format
+        x = torch.cat([x.flatten(1), scale.to(x.dtype)], dim=1)  # (B, flat + scale_dim)
+        return F.normalize(self.head(x), dim=1)  # (B, E)
+
+    def _check_inputs(self, occupancy: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        r, sd = self.config.resolution, self.config.scale_dim
+        if not isinstance(occupancy, torch.Tensor) or not isinstance(scale, torch.Tensor):
+            raise ValueError("`occupancy` and `scale` must be torch tensors")
+        if occupancy.dim() == 4:
+            occupancy = occupancy.unsqueeze(1)
+        if occupancy.dim() != 5 or tuple(occupancy.shape[1:]) != (1, r, r, r):
+            raise ValueError(
+                f"`occupancy` must have shape (B, {r}, {r}, {r}) or (B, 1, {r}, {r}, {r}) for "
+                f"resolution {r}, got {tuple(occupancy.shape)}"
+            )
+        if not occupancy.is_floating_point():
+            raise ValueError(
+                f"`occupancy` must be a floating tensor (0/1 values), got dtype {occupancy.dtype}"
+            )
+        if scale.dim() != 2 or scale.shape != (occupancy.shape[0], sd):
+            raise ValueError(
+                f"`scale` must have shape (B={occupancy.shape[0]}, {sd}), got {tuple(scale.shape)}"
+            )
+        if not scale.is_floating_point():
+            raise ValueError(f"`scale` must be a floating tensor, got dtype {scale.dtype}")
+        if not bool(torch.isfinite(scale).all()):
+            raise ValueError("`scale` contains non-finite values (nan or inf)")
+        if not bool(torch.isfinite(occupancy).all()):
+            raise ValueError("`occupancy` contains non-finite values (nan or inf)")
+        return occupancy
+
+    def num_parameters(self) -> int:
+        """Return the number of trainable parameters."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+
+def _resolve_device(device: str | torch.device | None) -> torch.device:
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def embed_numpy(
+    encoder: Encoder,
+    occupancy: np.ndarray,
+    scale: np.ndarray,
+    batch_size: int = 64,
+    device: str | torch.device | None = None,
+) -> np.ndarray:
+    """Return the embeddings (N, E) float32 of N grids, in eval mode and without gradient.
+
+    Args:
+        encoder: the network; its training mode and device are restored afterwards.
+        occupancy: (N, R, R, R) bool array.
+        scale: (N, scale_dim) finite floating array.
+        batch_size: objects per forward pass.
+        device: where to run; None = CUDA when available, else CPU.
+    """
+    if not isinstance(encoder, Encoder):
+        raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
+    r, sd = encoder.config.resolution, encoder.config.scale_dim
+    occupancy = np.asarray(occupancy)
+    scale = np.asarray(scale)
+    if occupancy.dtype != np.bool_:
+        raise ValueError(f"`occupancy` must be a bool array, got dtype {occupancy.dtype}")
+    if occupancy.ndim != 4 or occupancy.shape[1:] != (r, r, r):
+        raise ValueError(
+            f"`occupancy` must have shape (N, {r}, {r}, {r}) for resolution {r}, "
+            f"got {occupancy.shape}"
+        )
+    n = occupancy.shape[0]
+    if scale.ndim != 2 or scale.shape != (n, sd):
+        raise ValueError(f"`scale` must have shape (N={n}, {sd}), got {scale.shape}")
+    if not np.issubdtype(scale.dtype, np.floating):
+        raise ValueError(f"`scale` must be a floating array, got dtype {scale.dtype}")
+    if not np.isfinite(scale).all():
+        raise ValueError("`scale` contains non-finite values (nan or inf)")
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"`batch_size` must be an int >= 1, got {batch_size!r}")
+
+    target = _resolve_device(device)
+    params = next(encoder.parameters())
+    original_device, was_training = params.device, encoder.training
+    out = np.empty((n, encoder.config.embed_dim), dtype=np.float32)
+    try:
+        encoder.to(target).eval()
+        with torch.inference_mode():
+            for start in range(0, n, batch_size):
+                stop = min(start + batch_size, n)
+                occ = torch.from_numpy(occupancy[start:stop]).to(target, torch.float32)
+                sc = torch.from_numpy(scale[start:stop]).to(target, torch.float32)
+                out[start:stop] = encoder(occ, sc).float().cpu().numpy()
+    finally:
+        encoder.to(original_device).train(was_training)
+    return out
