@@ -1,0 +1,224 @@
+"""Service benchmark: cold/warm start on 3,049 CADs, /retrieve latency, throughput under load.
+
+Usage::
+
+    nice .venv/bin/python bench/bench_service.py [--work DIR] [--count 3049] [--requests 200]
+
+Prints:
+- database generation time (synth.cads, once);
+- cold start: `cadret serve` process start -> /health/ready with empty caches
+  (voxelise + embed + index + persist), and warm start with the caches and index on disk;
+- /retrieve latency p50/p99 over real HTTP for one voxel object (bit-packed) and for one
+  points + box object with 100k points (float32 base64 and JSON list);
+- throughput with 16 concurrent clients (one voxel object per request) as a share of the
+  raw batched encoder throughput (embed_numpy, batch 64, same thread count) measured in the
+  same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(env: dict, port: int, log: Path) -> tuple[subprocess.Popen, float]:
+    """Starts `cadret serve`; returns (process, seconds until /health/ready answered 200)."""
+    t0 = time.perf_counter()
+    fh = open(log, "w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cadret", "serve", "--port", str(port)],
+        cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}/health/ready"
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited ({proc.returncode}); see {log}")
+        try:
+            r = httpx.get(url, timeout=1.0)
+            if r.status_code == 200:
+                return proc, time.perf_counter() - t0
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.02)
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def percentiles(xs: list[float]) -> tuple[float, float]:
+    a = np.asarray(xs) * 1000.0
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", type=Path, default=Path("/tmp/cadret-bench-service"))
+    ap.add_argument("--count", type=int, default=3049)
+    ap.add_argument("--requests", type=int, default=200)
+    ap.add_argument("--threads", type=int, default=2, help="CADRET_TORCH_THREADS of the server")
+    ap.add_argument("--seconds", type=float, default=20.0, help="duration of the throughput run")
+    ap.add_argument("--warm-only", type=int, default=0, metavar="N",
+                    help="only time N warm starts on an existing --work cache (median)")
+    args = ap.parse_args()
+
+    from geometry import GridSpec, OrientedBox
+    from index.voxel_cache import voxelize_cad
+    from readers.shapenet import read_catalog
+
+    work = args.work
+    work.mkdir(parents=True, exist_ok=True)
+    db = work / f"db-{args.count}"
+    if not (db / "catalog.json").is_file():
+        from synth.cads import generate_database
+
+        t = time.perf_counter()
+        generate_database(db, count=args.count, seed=0, workers=2, force=True)
+        print(f"database generation ({args.count} CADs, 2 workers): {time.perf_counter() - t:.1f} s")
+    cache = work / "cache"
+    if not args.warm_only:
+        shutil.rmtree(cache, ignore_errors=True)
+    env = dict(os.environ)
+    env.update(
+        CADRET_CAD_ROOT=str(db), CADRET_CACHE_DIR=str(cache), CADRET_TORCH_THREADS=str(args.threads),
+        CADRET_FAISS_THREADS="1", CADRET_MAX_BATCH="64", CADRET_MAX_WAIT_MS="2", CADRET_LOG_LEVEL="warning",
+    )
+    env.pop("CADRET_CHECKPOINT", None)
+
+    port = _free_port()
+    if args.warm_only:
+        times = []
+        for _ in range(args.warm_only):
+            proc, t = start_server(env, port, work / "warm.log")
+            stop_server(proc)
+            times.append(t)
+        print(f"warm start (index on disk), median of {len(times)}: {np.median(times):.2f} s "
+              f"(all: {', '.join(f'{t:.2f}' for t in times)})")
+        return 0
+    proc, cold = start_server(env, port, work / "cold.log")
+    stop_server(proc)
+    print(f"cold start ({args.count} CADs, empty caches): {cold:.1f} s")
+    proc, warm = start_server(env, port, work / "warm.log")
+    print(f"warm start (index on disk): {warm:.2f} s")
+    base = f"http://127.0.0.1:{port}"
+
+    try:
+        entries = read_catalog(db)
+        vox = voxelize_cad(entries[0].mesh_path, GridSpec())
+        packed = base64.b64encode(np.packbits(vox.occupancy.reshape(-1)).tobytes()).decode()
+        voxel_body = {"objects": [{"voxels": {"packed": packed}, "scale": vox.scale.tolist()}], "top_k": 5}
+        rng = np.random.default_rng(0)
+        box = OrientedBox.from_yaw([1.0, 0.5, 2.0], vox.extents * 1.5, 0.4, up="z")
+        local = (rng.random((100_000, 3)) - 0.5) * box.extents * 0.9
+        pts = box.box_to_world(local).astype("<f4")
+        box_json = {"center": box.center.tolist(), "extents": box.extents.tolist(), "rotation": {"yaw": 0.4, "up": "z"}}
+        points_b64 = {"objects": [{"points": {"base64": base64.b64encode(pts.tobytes()).decode()}, "box": box_json}]}
+        points_list = {"objects": [{"points": pts.astype(float).round(5).tolist(), "box": box_json}]}
+
+        with httpx.Client(base_url=base, timeout=60) as http:
+            for body in (voxel_body, points_b64):  # warm-up
+                r = http.post("/retrieve", json=body)
+                if r.status_code != 200:
+                    raise RuntimeError(r.text)
+
+            def timed(body, n):
+                out = []
+                for _ in range(n):
+                    t = time.perf_counter()
+                    r = http.post("/retrieve", json=body)
+                    out.append(time.perf_counter() - t)
+                    if r.status_code != 200:
+                        raise RuntimeError(r.text)
+                return out
+
+            p50, p99 = percentiles(timed(voxel_body, args.requests))
+            print(f"/retrieve 1 voxel object: p50 {p50:.1f} ms, p99 {p99:.1f} ms ({args.requests} requests)")
+            n_pts = max(20, args.requests // 4)
+            p50, p99 = percentiles(timed(points_b64, n_pts))
+            print(f"/retrieve points+box 100k points (float32 base64): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({n_pts})")
+            p50, p99 = percentiles(timed(points_list, max(10, n_pts // 2)))
+            print(f"/retrieve points+box 100k points (JSON list): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({max(10, n_pts // 2)})")
+
+        # throughput: 16 concurrent clients, one voxel object per request
+        done = [0]
+        lock = threading.Lock()
+        stop = threading.Event()
+
+        def client_loop():
+            with httpx.Client(base_url=base, timeout=60) as c:
+                while not stop.is_set():
+                    if c.post("/retrieve", json=voxel_body).status_code == 200:
+                        with lock:
+                            done[0] += 1
+
+        workers = [threading.Thread(target=client_loop) for _ in range(16)]
+        for w in workers:
+            w.start()
+        time.sleep(2.0)  # ramp up
+        with lock:
+            start_count, t0 = done[0], time.perf_counter()
+        time.sleep(args.seconds)
+        with lock:
+            served = (done[0] - start_count) / (time.perf_counter() - t0)
+        stop.set()
+        for w in workers:
+            w.join(60)
+        metrics = httpx.get(base + "/metrics").text
+    finally:
+        stop_server(proc)
+
+    # raw batched encoder throughput, same threads, server stopped (same machine, same run)
+    import torch
+
+    from model.encoder import embed_numpy
+    from service.defaults import resolve_checkpoint
+    from service.settings import Settings
+
+    torch.set_num_threads(args.threads)
+    from model.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(resolve_checkpoint(Settings(cache_dir=cache)))
+    enc = loaded.encoder.eval()
+    occ = np.repeat(vox.occupancy[None], 64, axis=0)
+    scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
+    embed_numpy(enc, occ, scale, batch_size=64, device="cpu")
+    reps, t = 0, time.perf_counter()
+    while time.perf_counter() - t < 10.0:
+        embed_numpy(enc, occ, scale, batch_size=64, device="cpu")
+        reps += 1
+    raw = reps * 64 / (time.perf_counter() - t)
+    batches = [ln for ln in metrics.splitlines() if ln.startswith("cadret_encoder_batch_size_")]
+    count = float(next(ln for ln in batches if ln.startswith("cadret_encoder_batch_size_count")).split()[-1])
+    total = float(next(ln for ln in batches if ln.startswith("cadret_encoder_batch_size_sum")).split()[-1])
+    print(f"throughput, 16 concurrent clients: {served:.1f} objects/s (mean encoder batch {total / count:.1f})")
+    print(f"raw batched encoder (batch 64, {args.threads} threads): {raw:.1f} objects/s")
+    print(f"service / raw encoder: {100 * served / raw:.0f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,351 @@
+"""Building the index: catalog -> voxels (cached) -> embeddings (cached) -> FAISS -> store.
+
+``load_or_build`` is what a service start does: hash the catalog (content hashes memoised by
+stat, so an unchanged database reads no mesh), load the persisted index when its manifest
+matches the catalog and checkpoint hashes and every checksum holds; otherwise (missing,
+stale, damaged) build a new one from the caches and persist it. A warm start therefore
+re-embeds nothing, and a damaged index is rebuilt, never loaded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from index.embeddings import EmbeddingCache
+from index.faiss_index import CadIndex, CadRecord
+from index.hashing import FileHasher
+from index.store import IndexCorruptError, IndexMismatchError, IndexStore, StoredIndex
+from index.voxel_cache import CadVoxels, VoxelCache, voxel_key, voxelize_cad
+
+log = logging.getLogger("cadret.index")
+
+# (stage, done, total): stages "catalog", "voxelize", "embed", "index", "validate", "persist"
+ProgressFn = Callable[[str, int, int], None]
+
+
+class IndexValidationError(Exception):
+    """A freshly built index failed validation (count, or a probed CAD not retrieving itself)."""
+
+
+class BuildCancelled(Exception):
+    """The build was asked to stop."""
+
+
+def _noop(stage: str, done: int, total: int) -> None:
+    return None
+
+
+def checkpoint_trained(record: dict | None) -> bool:
+    """Returns whether a checkpoint's record.json says it was trained."""
+    record = record or {}
+    if "trained" in record:
+        return bool(record["trained"])
+    for key in ("steps", "epochs", "epoch", "step"):
+        value = record.get(key)
+        if isinstance(value, int | float) and value > 0:
+            return True
+    return False
+
+
+@dataclass(frozen=True)
+class CatalogSnapshot:
+    """A CAD folder's entries with the content hash of every mesh and of the whole catalog."""
+
+    root: Path
+    entries: list  # list[readers.shapenet.CadEntry], sorted by cad_id
+    mesh_hashes: list[str]
+    catalog_hash: str
+
+
+def scan_catalog(root: Path | str, hasher: FileHasher | None = None, spec=None) -> CatalogSnapshot:
+    """Returns the catalog of ``root`` with content hashes (ValueError when it holds no CAD)."""
+    from geometry import GridSpec
+    from readers.shapenet import read_catalog
+
+    spec = spec or GridSpec()
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"`cad_root` {str(root)!r} is not a folder")
+    hasher = hasher or FileHasher()
+    entries = list(read_catalog(root))
+    if not entries:
+        raise ValueError(f"`cad_root` {str(root)!r} holds no CAD model (ShapeNet v1/v2 layout)")
+    hashes = [hasher.hash(e.mesh_path) for e in entries]
+    hasher.save()
+    h = hashlib.sha256(f"cadret-catalog-v1 r{spec.resolution} p{spec.padding}\n".encode())
+    for e, mh in zip(entries, hashes, strict=True):
+        h.update(f"{e.cad_id}\t{e.category}\t{mh}\n".encode())
+    return CatalogSnapshot(root=root, entries=entries, mesh_hashes=hashes, catalog_hash=h.hexdigest())
+
+
+@dataclass
+class BuildResult:
+    """A built (not yet persisted) index and what it cost."""
+
+    index: CadIndex
+    catalog: CatalogSnapshot
+    voxel_keys: list[str]  # per index row
+    skipped: list[dict] = field(default_factory=list)  # [{"path", "error"}]
+    voxelized: int = 0  # voxel cache misses
+    embedded: int = 0  # embedding cache misses (objects through the encoder)
+    seconds: float = 0.0
+
+
+def _relative(path: Path, root: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(root.resolve()))
+    except ValueError:
+        return str(path)
+
+
+def build_index(
+    catalog: CatalogSnapshot,
+    encoder,
+    checkpoint_hash: str,
+    cache_dir: Path | str,
+    *,
+    index_type: str = "flat",
+    spec=None,
+    embed_batch: int = 64,
+    progress: ProgressFn | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> BuildResult:
+    """Returns a new index over ``catalog`` embedded by ``encoder`` (model.encoder.Encoder).
+
+    Meshes that cannot be loaded are skipped and listed in ``BuildResult.skipped``.
+    Raises ValueError when no CAD at all could be voxelised.
+    """
+    from geometry import GridSpec, MeshLoadError
+    from model.encoder import embed_numpy
+
+    start = time.perf_counter()
+    spec = spec or GridSpec(resolution=int(encoder.config.resolution))
+    progress = progress or _noop
+    should_stop = should_stop or (lambda: False)
+    cache_dir = Path(cache_dir)
+    voxels = VoxelCache(cache_dir / "voxels")
+    embeddings = EmbeddingCache(cache_dir / "embeddings", checkpoint_hash)
+    dim = int(encoder.config.embed_dim)
+
+    n = len(catalog.entries)
+    records: list[CadRecord] = []
+    keys: list[str] = []
+    skipped: list[dict] = []
+    pending: list[tuple[int, CadVoxels]] = []  # (position in records, voxels) to embed
+    vectors: list[np.ndarray | None] = []
+    voxelized = embedded = 0
+
+    def flush() -> None:
+        nonlocal embedded
+        if not pending:
+            return
+        occ = np.stack([v.occupancy for _, v in pending])  # (B, R, R, R)
+        scale = np.stack([v.scale for _, v in pending]).astype(np.float32)  # (B, 3)
+        emb = embed_numpy(encoder, occ, scale, batch_size=embed_batch, device="cpu")  # (B, E)
+        for (pos, _), vec in zip(pending, emb, strict=True):
+            embeddings.put(keys[pos], vec)
+            vectors[pos] = vec
+        embedded += len(pending)
+        pending.clear()
+
+    for i, (entry, mesh_hash) in enumerate(zip(catalog.entries, catalog.mesh_hashes, strict=True)):
+        if should_stop():
+            raise BuildCancelled("build stopped")
+        key = voxel_key(mesh_hash, spec)
+        vec = embeddings.get(key, dim)
+        vox = voxels.get(key)
+        if vox is None:
+            try:
+                vox = voxelize_cad(entry.mesh_path, spec)
+            except (MeshLoadError, ValueError) as exc:
+                skipped.append({"path": _relative(entry.mesh_path, catalog.root), "error": str(exc)})
+                log.warning("skipping %s: %s", entry.cad_id, exc)
+                progress("voxelize", i + 1, n)
+                continue
+            voxels.put(key, vox)
+            voxelized += 1
+        records.append(
+            CadRecord(
+                cad_id=entry.cad_id,
+                synset=entry.synset,
+                model_id=entry.model_id,
+                category=entry.category,
+                mesh_path=_relative(entry.mesh_path, catalog.root),
+                center=tuple(float(v) for v in vox.center),  # type: ignore[arg-type]
+                extents=tuple(float(v) for v in vox.extents),  # type: ignore[arg-type]
+            )
+        )
+        keys.append(key)
+        vectors.append(vec)
+        if vec is None:
+            pending.append((len(records) - 1, vox))
+            if len(pending) >= embed_batch:
+                flush()
+                progress("embed", i + 1, n)
+        progress("voxelize", i + 1, n)
+    flush()
+    progress("embed", n, n)
+    if not records:
+        raise ValueError(f"no CAD of {catalog.root} could be voxelised ({len(skipped)} skipped)")
+    matrix = np.stack(vectors).astype(np.float32)  # (N, E)
+    progress("index", 0, 1)
+    index = CadIndex(matrix, records, index_type)
+    progress("index", 1, 1)
+    return BuildResult(
+        index=index,
+        catalog=catalog,
+        voxel_keys=keys,
+        skipped=skipped,
+        voxelized=voxelized,
+        embedded=embedded,
+        seconds=time.perf_counter() - start,
+    )
+
+
+def probe_rows(count: int, probes: int) -> np.ndarray:
+    """Returns up to ``probes`` rows spread evenly over ``count`` rows (deterministic)."""
+    if count <= probes:
+        return np.arange(count, dtype=np.int64)
+    return np.unique(np.linspace(0, count - 1, probes).round().astype(np.int64))
+
+
+def validate_index(
+    result: BuildResult,
+    encoder,
+    cache_dir: Path | str,
+    *,
+    expected_count: int | None = None,
+    probes: int = 64,
+    tie_tolerance: float = 1e-4,
+    progress: ProgressFn | None = None,
+) -> None:
+    """Checks a built index: the count, and that every probed CAD retrieves itself first.
+
+    Each probe's cached voxels go through the encoder again and are searched; the probe's own
+    row must come first, or tie with the first within ``tie_tolerance`` (two CADs whose
+    grids and scales are identical embed identically). Raises IndexValidationError.
+    """
+    from model.encoder import embed_numpy
+
+    progress = progress or _noop
+    index = result.index
+    if expected_count is not None and index.size != expected_count:
+        raise IndexValidationError(f"index holds {index.size} CADs, expected {expected_count}")
+    if index.size == 0:
+        raise IndexValidationError("index is empty")
+    voxels = VoxelCache(Path(cache_dir) / "voxels")
+    rows = probe_rows(index.size, probes)
+    grids = []
+    for row in rows:
+        vox = voxels.get(result.voxel_keys[int(row)])
+        if vox is None:
+            raise IndexValidationError(f"voxels of {index.records[int(row)].cad_id} vanished from the cache")
+        grids.append(vox)
+    occ = np.stack([g.occupancy for g in grids])
+    scale = np.stack([g.scale for g in grids]).astype(np.float32)
+    emb = embed_numpy(encoder, occ, scale, device="cpu")  # (P, E)
+    scores, found = index.search(emb, 1)
+    own = np.einsum("pe,pe->p", emb / np.linalg.norm(emb, axis=1, keepdims=True), index.embeddings[rows])
+    for p, row in enumerate(rows):
+        if found[p, 0] != row and own[p] < scores[p, 0] - tie_tolerance:
+            cad = index.records[int(row)].cad_id
+            other = index.records[int(found[p, 0])].cad_id if found[p, 0] >= 0 else "nothing"
+            raise IndexValidationError(
+                f"probe {cad} retrieves {other} first (score {scores[p, 0]:.4f} > own {own[p]:.4f})"
+            )
+        progress("validate", p + 1, len(rows))
+
+
+def load_or_build(
+    cad_root: Path | str,
+    loaded_checkpoint,
+    cache_dir: Path | str,
+    *,
+    store_dir: Path | str | None = None,
+    index_type: str = "flat",
+    embed_batch: int = 64,
+    validate_probes: int = 64,
+    progress: ProgressFn | None = None,
+    make_current: bool = True,
+) -> tuple[StoredIndex, BuildResult | None]:
+    """Returns the index for (catalog, checkpoint): loaded when the store matches, else built.
+
+    ``loaded_checkpoint`` is a ``model.checkpoint.LoadedCheckpoint``. The second value is the
+    build result when a build happened (None on a warm load). With ``make_current=False`` a
+    new build is persisted without moving the store's `CURRENT` (the caller does it after
+    swapping it in).
+    """
+    from geometry import GridSpec
+
+    cache_dir = Path(cache_dir)
+    store = IndexStore(Path(store_dir) if store_dir is not None else cache_dir / "index")
+    encoder = loaded_checkpoint.encoder
+    spec = GridSpec(resolution=int(encoder.config.resolution))
+    progress = progress or _noop
+    progress("catalog", 0, 1)
+    catalog = scan_catalog(cad_root, FileHasher(cache_dir / "file-hashes.json"), spec)
+    progress("catalog", 1, 1)
+    try:
+        stored = store.load(
+            expected_checkpoint_hash=loaded_checkpoint.content_hash,
+            expected_catalog_hash=catalog.catalog_hash,
+            expected_index_type=index_type,
+        )
+        log.info("loaded index %s (%d CADs) from %s", stored.manifest.version, stored.index.size, stored.path)
+        return stored, None
+    except FileNotFoundError:
+        log.info("no persisted index in %s: building", store.root)
+    except IndexMismatchError as exc:
+        log.info("persisted index is stale (%s): rebuilding", exc)
+    except IndexCorruptError as exc:
+        log.warning("persisted index is damaged (%s): rebuilding, not loading it", exc)
+
+    result = build_index(
+        catalog,
+        encoder,
+        loaded_checkpoint.content_hash,
+        cache_dir,
+        index_type=index_type,
+        spec=spec,
+        embed_batch=embed_batch,
+        progress=progress,
+    )
+    validate_index(
+        result,
+        encoder,
+        cache_dir,
+        expected_count=len(catalog.entries) - len(result.skipped),
+        probes=validate_probes,
+        progress=progress,
+    )
+    progress("persist", 0, 1)
+    stored = store.save(
+        result.index,
+        checkpoint_hash=loaded_checkpoint.content_hash,
+        checkpoint_trained=checkpoint_trained(getattr(loaded_checkpoint, "record", None)),
+        catalog_hash=catalog.catalog_hash,
+        catalog_root=str(Path(cad_root).resolve()),
+        resolution=spec.resolution,
+        padding=spec.padding,
+        build_seconds=result.seconds,
+        skipped=result.skipped,
+        make_current=make_current,
+    )
+    progress("persist", 1, 1)
+    log.info(
+        "built index %s: %d CADs (%d voxelised, %d embedded, %d skipped) in %.1f s",
+        stored.manifest.version,
+        result.index.size,
+        result.voxelized,
+        result.embedded,
+        len(result.skipped),
+        result.seconds,
+    )
+    return stored, result

@@ -1,0 +1,75 @@
+"""`cadret index build`: catalog -> voxels -> embeddings -> FAISS index, persisted with a manifest."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def _default_cache() -> Path:
+    env = os.environ.get("CADRET_CACHE_DIR")
+    return Path(env) if env else Path(os.path.expanduser("~")) / ".cache" / "cadret"
+
+
+def register(subparsers) -> None:
+    """Adds `cadret index build`."""
+    p_index = subparsers.add_parser("index", help="build the CAD index (FAISS) of a CAD folder")
+    sub = p_index.add_subparsers(dest="index_command", metavar="ACTION")
+    p = sub.add_parser("build", help="voxelise, embed and index a CAD folder; persist it atomically")
+    p.add_argument("--cads", type=Path, required=True, help="CAD folder (ShapeNet v1/v2 layout)")
+    p.add_argument("--checkpoint", type=Path, required=True, help="encoder checkpoint folder")
+    p.add_argument("--out", type=Path, required=True, help="index store folder (versions + CURRENT)")
+    p.add_argument("--index-type", choices=("flat", "hnsw", "ivf"), default="flat")
+    p.add_argument("--cache-dir", type=Path, default=None,
+                   help="voxel/embedding caches (default $CADRET_CACHE_DIR or ~/.cache/cadret)")
+    p.add_argument("--batch", type=int, default=64, help="objects per encoder call")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.set_defaults(func=_build)
+    p_index.set_defaults(func=lambda args: (p_index.print_help(), 2)[1])
+
+
+def _build(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+    from tqdm import tqdm
+
+    from index.build import load_or_build
+    from model.checkpoint import load_checkpoint
+
+    if args.batch < 1:
+        raise ValueError(f"--batch must be >= 1, got {args.batch}")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if not args.cads.is_dir():
+        raise FileNotFoundError(f"--cads {args.cads} is not a folder")
+    loaded = load_checkpoint(args.checkpoint)
+    loaded.encoder.eval()
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        if stage not in ("voxelize", "embed", "validate"):
+            return
+        bar = bars.get(stage)
+        if bar is None:
+            bar = bars[stage] = tqdm(total=total, desc=stage, unit="cad", leave=False)
+        bar.n = done
+        bar.refresh()
+
+    t0 = time.perf_counter()
+    stored, result = load_or_build(
+        args.cads, loaded, args.cache_dir or _default_cache(), store_dir=args.out,
+        index_type=args.index_type, embed_batch=args.batch, progress=progress,
+    )
+    for bar in bars.values():
+        bar.close()
+    m = stored.manifest
+    what = "already up to date" if result is None else (
+        f"{result.voxelized} voxelised, {result.embedded} embedded, {len(result.skipped)} skipped"
+    )
+    print(
+        f"index {m.version}: {m.count} CADs, dim {m.dimension}, {m.index_type}, {what}, "
+        f"{time.perf_counter() - t0:.1f} s -> {stored.path}"
+    )
+    return 0

@@ -1,0 +1,330 @@
+"""`CadIndex`: a FAISS inner-product index over CAD embeddings with its id map and filters.
+
+Scores are cosine similarities (embeddings and queries are L2-normalised, so the inner
+product is the cosine): higher is better, 1 is identical.
+
+Index types:
+- ``"flat"`` (default): ``faiss.IndexFlatIP``, exact.
+- ``"hnsw"``: ``faiss.IndexHNSWFlat`` (graph, approximate) for large databases.
+- ``"ivf"``: ``faiss.IndexIVFFlat`` with a flat inner-product quantizer (approximate).
+
+Filtered search (an ``allowed`` set and/or ``excluded`` rows) is exact whatever the index
+type when the filter keeps few rows (brute force over the kept rows, which we hold in memory
+anyway); otherwise FAISS searches with an ``IDSelector``, and an approximate index that
+returns fewer than ``min(k, kept)`` hits falls back to the exact path, so a very selective
+filter never loses results.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import faiss
+import numpy as np
+
+INDEX_TYPES: tuple[str, ...] = ("flat", "hnsw", "ivf")
+
+# below this share of kept rows a filtered query is answered by exact brute force
+_EXACT_SHARE = 0.05
+# and always below this many kept rows (a (Q, kept) matrix product is cheaper than FAISS setup)
+_EXACT_ROWS = 4096
+
+
+@dataclass(frozen=True)
+class CadRecord:
+    """One indexed CAD: its id, category and normalised-mesh box (for the placement).
+
+    ``center`` (3,) and ``extents`` (3,) are the axis-aligned bounding box of the
+    normalised mesh (ARCHITECTURE.md, "The one normalisation"); ``mesh_path`` is relative to
+    the catalog root.
+    """
+
+    cad_id: str
+    synset: str
+    model_id: str
+    category: str
+    mesh_path: str
+    center: tuple[float, float, float]
+    extents: tuple[float, float, float]
+
+    def to_json(self) -> dict:
+        """Returns a JSON-ready dict (the id-map row persisted with the index)."""
+        return {
+            "cad_id": self.cad_id,
+            "synset": self.synset,
+            "model_id": self.model_id,
+            "category": self.category,
+            "mesh_path": self.mesh_path,
+            "center": [float(v) for v in self.center],
+            "extents": [float(v) for v in self.extents],
+        }
+
+    @classmethod
+    def from_json(cls, row: dict) -> CadRecord:
+        """Returns the record written by `to_json`; ValueError naming the missing field."""
+        try:
+            return cls(
+                cad_id=str(row["cad_id"]),
+                synset=str(row["synset"]),
+                model_id=str(row["model_id"]),
+                category=str(row["category"]),
+                mesh_path=str(row["mesh_path"]),
+                center=tuple(float(v) for v in row["center"]),  # type: ignore[arg-type]
+                extents=tuple(float(v) for v in row["extents"]),  # type: ignore[arg-type]
+            )
+        except KeyError as exc:
+            raise ValueError(f"id map row lacks field {exc.args[0]!r}") from None
+
+
+def _normalise_rows(x: np.ndarray, name: str) -> np.ndarray:
+    """Returns float32 C-contiguous rows of unit norm; ValueError for NaN/inf or zero rows."""
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    if x.ndim != 2:
+        raise ValueError(f"`{name}` must have shape (N, E), got {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"`{name}` contains NaN or infinite values")
+    norms = np.linalg.norm(x, axis=1, keepdims=True)  # (N, 1)
+    if x.shape[0] and float(norms.min()) <= 1e-12:
+        raise ValueError(f"`{name}` contains a zero vector")
+    return np.ascontiguousarray(x / np.maximum(norms, 1e-12), dtype=np.float32)
+
+
+def _make_faiss(
+    embeddings: np.ndarray, index_type: str, hnsw_m: int, ivf_nlist: int | None
+) -> faiss.Index:
+    """Returns a trained FAISS index holding ``embeddings`` (N, E) at rows 0..N-1."""
+    n, dim = embeddings.shape
+    if index_type == "flat":
+        index = faiss.IndexFlatIP(dim)
+    elif index_type == "hnsw":
+        index = faiss.IndexHNSWFlat(dim, hnsw_m, faiss.METRIC_INNER_PRODUCT)
+        index.hnsw.efConstruction = 80
+        index.hnsw.efSearch = 64
+    elif index_type == "ivf":
+        # FAISS wants >= 39 training points per list; a tiny database gets one list
+        nlist = ivf_nlist or max(1, min(int(4 * np.sqrt(max(n, 1))), n // 39))
+        quantizer = faiss.IndexFlatIP(dim)
+        index = faiss.IndexIVFFlat(quantizer, dim, nlist, faiss.METRIC_INNER_PRODUCT)
+        index.cp.seed = 0
+        index.train(embeddings)
+        # a quarter of the lists: recall first at the sizes this service holds
+        index.nprobe = min(nlist, max(16, nlist // 4))
+        # the quantizer must outlive this frame: FAISS holds a raw pointer to it
+        index.own_fields = True
+        quantizer.this.disown()
+    else:
+        raise ValueError(f"`index_type` must be one of {INDEX_TYPES}, got {index_type!r}")
+    if n:
+        index.add(embeddings)
+    return index
+
+
+class CadIndex:
+    """An inner-product FAISS index over CAD embeddings, with the id map and metadata.
+
+    Args:
+        embeddings: (N, E) float32 CAD embeddings, row i belongs to ``records[i]``;
+            normalised here so that scores are cosines.
+        records: N ``CadRecord``, unique ``cad_id``.
+        index_type: "flat" (exact, default), "hnsw" or "ivf".
+        faiss_index: an already built FAISS index over the same rows (loading from disk).
+    """
+
+    def __init__(
+        self,
+        embeddings: np.ndarray,
+        records: Sequence[CadRecord],
+        index_type: str = "flat",
+        *,
+        hnsw_m: int = 32,
+        ivf_nlist: int | None = None,
+        faiss_index: faiss.Index | None = None,
+    ) -> None:
+        if index_type not in INDEX_TYPES:
+            raise ValueError(f"`index_type` must be one of {INDEX_TYPES}, got {index_type!r}")
+        self.embeddings = _normalise_rows(embeddings, "embeddings")  # (N, E)
+        if len(records) != self.embeddings.shape[0]:
+            raise ValueError(
+                f"`records` has {len(records)} rows but `embeddings` has {self.embeddings.shape[0]}"
+            )
+        self.records: tuple[CadRecord, ...] = tuple(records)
+        self._row_of: dict[str, int] = {}
+        for row, record in enumerate(self.records):
+            if record.cad_id in self._row_of:
+                raise ValueError(f"`records` holds cad_id {record.cad_id!r} twice")
+            self._row_of[record.cad_id] = row
+        self._synsets = np.array([r.synset for r in self.records], dtype=object)
+        self.index_type = index_type
+        if faiss_index is None:
+            faiss_index = _make_faiss(self.embeddings, index_type, hnsw_m, ivf_nlist)
+        elif faiss_index.ntotal != len(self.records) or faiss_index.d != self.dimension:
+            raise ValueError(
+                f"`faiss_index` holds {faiss_index.ntotal} x {faiss_index.d} vectors, expected "
+                f"{len(self.records)} x {self.dimension}"
+            )
+        self.faiss = faiss_index
+
+    # ----------------------------------------------------------------- id map
+    @property
+    def size(self) -> int:
+        """Returns the number of indexed CADs."""
+        return len(self.records)
+
+    @property
+    def dimension(self) -> int:
+        """Returns the embedding dimension E."""
+        return int(self.embeddings.shape[1])
+
+    @property
+    def ids(self) -> list[str]:
+        """Returns the CAD ids in row order."""
+        return [r.cad_id for r in self.records]
+
+    def row_of(self, cad_id: str) -> int:
+        """Returns the row of ``cad_id``; KeyError when it is not indexed."""
+        return self._row_of[cad_id]
+
+    def record(self, cad_id: str) -> CadRecord:
+        """Returns the record of ``cad_id``; KeyError when it is not indexed."""
+        return self.records[self._row_of[cad_id]]
+
+    def categories(self) -> dict[str, int]:
+        """Returns {synset: number of CADs}, sorted by synset."""
+        out: dict[str, int] = {}
+        for r in self.records:
+            out[r.synset] = out.get(r.synset, 0) + 1
+        return dict(sorted(out.items()))
+
+    def rows_for_synsets(self, synsets: Iterable[str]) -> np.ndarray:
+        """Returns the sorted rows (M,) int64 whose synset is in ``synsets``."""
+        wanted = set(synsets)
+        mask = np.fromiter((s in wanted for s in self._synsets), dtype=bool, count=self.size)
+        return np.flatnonzero(mask).astype(np.int64)
+
+    def rows_for_ids(self, cad_ids: Iterable[str]) -> np.ndarray:
+        """Returns the sorted rows (M,) int64 of the indexed ids among ``cad_ids`` (others skipped)."""
+        rows = {self._row_of[c] for c in cad_ids if c in self._row_of}
+        return np.array(sorted(rows), dtype=np.int64)
+
+    # ----------------------------------------------------------------- search
+    def search(
+        self,
+        queries: np.ndarray,
+        k: int,
+        allowed: np.ndarray | Sequence[int] | None = None,
+        excluded: np.ndarray | Sequence[int] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Returns the k best rows per query, FAISS style.
+
+        Args:
+            queries: (Q, E) float32 query embeddings (normalised here).
+            k: number of results per query, >= 1.
+            allowed: rows that may be returned (None: all).
+            excluded: rows that must not be returned (None: none).
+
+        Returns:
+            scores (Q, k) float32 cosine similarities, descending per row, and rows (Q, k)
+            int64; where fewer than k rows pass the filters the tail holds row -1 and score
+            -inf.
+        """
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1:
+            raise ValueError(f"`k` must be an integer >= 1, got {k!r}")
+        q = _normalise_rows(queries, "queries")  # (Q, E)
+        if q.shape[1] != self.dimension:
+            raise ValueError(f"`queries` must have {self.dimension} columns, got {q.shape[1]}")
+        n_q = q.shape[0]
+        scores = np.full((n_q, k), -np.inf, dtype=np.float32)
+        rows = np.full((n_q, k), -1, dtype=np.int64)
+        if n_q == 0 or self.size == 0:
+            return scores, rows
+
+        mask = None
+        if allowed is not None or excluded is not None:
+            mask = np.ones(self.size, dtype=bool)
+            if allowed is not None:
+                mask[:] = False
+                mask[self._valid_rows(allowed, "allowed")] = True
+            if excluded is not None:
+                mask[self._valid_rows(excluded, "excluded")] = False
+        kept = self.size if mask is None else int(mask.sum())
+        if kept == 0:
+            return scores, rows
+        k_eff = min(k, kept)
+
+        if mask is not None and (kept <= _EXACT_ROWS or kept < _EXACT_SHARE * self.size):
+            s, r = self._exact_subset(q, k_eff, np.flatnonzero(mask))
+        else:
+            s, r = self._faiss_search(q, k_eff, mask)
+            if self.index_type != "flat" and bool((r < 0).any()):
+                # an approximate index can come back short under a filter: redo exactly
+                kept_rows = np.flatnonzero(mask) if mask is not None else np.arange(self.size)
+                s, r = self._exact_subset(q, k_eff, kept_rows)
+        scores[:, :k_eff] = s
+        rows[:, :k_eff] = r
+        return scores, rows
+
+    def _valid_rows(self, rows: np.ndarray | Sequence[int], name: str) -> np.ndarray:
+        """Returns ``rows`` as int64; ValueError when a row is outside [0, N)."""
+        r = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if r.size and (int(r.min()) < 0 or int(r.max()) >= self.size):
+            raise ValueError(f"`{name}` holds a row outside [0, {self.size})")
+        return r
+
+    def _exact_subset(
+        self, q: np.ndarray, k: int, kept_rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Returns exact top-k over ``kept_rows`` (M,), as (Q, k) scores and rows."""
+        sims = q @ self.embeddings[kept_rows].T  # (Q, M)
+        if k < sims.shape[1]:
+            part = np.argpartition(-sims, k - 1, axis=1)[:, :k]  # (Q, k) unordered
+        else:
+            part = np.broadcast_to(np.arange(sims.shape[1]), (sims.shape[0], sims.shape[1]))
+        part_scores = np.take_along_axis(sims, part, axis=1)
+        # descending score, ties broken by the lower row (FAISS flat does the same)
+        order = np.lexsort((kept_rows[part], -part_scores), axis=1)
+        top = np.take_along_axis(part, order, axis=1)
+        return np.take_along_axis(sims, top, axis=1).astype(np.float32), kept_rows[top]
+
+    def _faiss_search(
+        self, q: np.ndarray, k: int, mask: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Returns FAISS top-k, restricted to ``mask`` (N,) bool when given."""
+        params = None
+        selector = None
+        if mask is not None:
+            bits = np.packbits(mask, bitorder="little")
+            selector = faiss.IDSelectorBitmap(self.size, faiss.swig_ptr(bits))
+        if self.index_type == "hnsw":
+            params = faiss.SearchParametersHNSW()
+            params.efSearch = max(64, 2 * k)
+        elif self.index_type == "ivf":
+            params = faiss.SearchParametersIVF()
+            params.nprobe = self.faiss.nprobe
+        elif selector is not None:
+            params = faiss.SearchParameters()
+        if params is not None and selector is not None:
+            params.sel = selector
+        # `bits` and `selector` stay referenced by this frame while FAISS reads them
+        s, r = self.faiss.search(q, k, params=params)
+        return s.astype(np.float32), r.astype(np.int64)
+
+    # ----------------------------------------------------------------- bytes
+    def faiss_bytes(self) -> bytes:
+        """Returns the FAISS index serialised (``faiss.serialize_index``)."""
+        return faiss.serialize_index(self.faiss).tobytes()
+
+    @staticmethod
+    def faiss_from_bytes(data: bytes) -> faiss.Index:
+        """Returns the FAISS index stored by `faiss_bytes`; ValueError when it does not parse."""
+        try:
+            return faiss.deserialize_index(np.frombuffer(data, dtype=np.uint8))
+        except RuntimeError as exc:
+            raise ValueError(f"not a FAISS index: {exc}") from None
+
+
+def set_faiss_threads(threads: int) -> None:
+    """Sets FAISS's OpenMP thread count (``threads`` >= 1)."""
+    if threads < 1:
+        raise ValueError(f"`threads` must be >= 1, got {threads}")
+    faiss.omp_set_num_threads(int(threads))

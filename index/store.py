@@ -1,0 +1,314 @@
+"""Persisted index: versioned folders with a manifest and checksums, a `CURRENT` pointer.
+
+Layout of a store root::
+
+    <root>/CURRENT                       the name of the live version (swapped with os.replace)
+    <root>/versions/<version>/index.faiss   faiss.serialize_index bytes
+    <root>/versions/<version>/embeddings.npy (N, E) float32, row i = id map row i
+    <root>/versions/<version>/idmap.json     [CadRecord.to_json(), ...] in row order
+    <root>/versions/<version>/manifest.json  hashes, count, dimension, checksums of the above
+
+A version folder is written under a temporary name, every file fsynced, then renamed into
+place; only then does `CURRENT` move to it. A crash at any point leaves the previous
+version live. `load` verifies every checksum before parsing anything, so a damaged file
+raises `IndexCorruptError` naming it and is never loaded.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import hashlib
+import io
+import json
+import os
+import shutil
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from index.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
+from index.faiss_index import CadIndex, CadRecord
+
+STORE_FORMAT = 1
+FILES: tuple[str, ...] = ("index.faiss", "embeddings.npy", "idmap.json")
+
+
+class IndexCorruptError(Exception):
+    """A persisted index file is missing, fails its checksum or does not parse.
+
+    ``path`` names the file.
+    """
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{self.path}: {problem}")
+
+
+class IndexMismatchError(Exception):
+    """The persisted index was built from another checkpoint, catalog or index type.
+
+    ``field`` names the manifest field that differs; ``path`` the manifest file.
+    """
+
+    def __init__(self, path: Path | str, field_name: str, stored: object, expected: object) -> None:
+        self.path = str(path)
+        self.field = field_name
+        super().__init__(
+            f"{self.path}: `{field_name}` is {stored!r}, expected {expected!r} (index is stale)"
+        )
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """What a persisted index was built from, and the checksums of its files."""
+
+    version: str
+    checkpoint_hash: str
+    checkpoint_trained: bool
+    catalog_hash: str
+    catalog_root: str
+    count: int
+    dimension: int
+    index_type: str
+    resolution: int
+    padding: int
+    build_time: str  # ISO 8601 UTC
+    build_seconds: float
+    skipped: list[dict] = field(default_factory=list)  # [{"path", "error"}]: meshes not indexed
+    files: dict[str, dict] = field(default_factory=dict)  # name -> {"sha256", "bytes"}
+    format: int = STORE_FORMAT
+
+    def to_json(self) -> str:
+        """Returns the manifest as indented JSON."""
+        return json.dumps(asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> Manifest:
+        """Returns the manifest stored by `to_json`; ValueError when a field is missing."""
+        data = json.loads(text)
+        if not isinstance(data, dict):
+            raise ValueError("manifest is not a JSON object")
+        names = {f for f in cls.__dataclass_fields__}
+        missing = sorted(names - set(data) - {"skipped", "files", "format"})
+        if missing:
+            raise ValueError(f"manifest lacks field(s) {missing}")
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass(frozen=True)
+class StoredIndex:
+    """An index loaded from (or just written to) a store."""
+
+    manifest: Manifest
+    index: CadIndex
+    path: Path
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+class IndexStore:
+    """A folder of versioned, checksummed index builds with a `CURRENT` pointer."""
+
+    def __init__(self, root: Path | str, keep: int = 3) -> None:
+        if keep < 1:
+            raise ValueError(f"`keep` must be >= 1, got {keep}")
+        self.root = Path(root)
+        self.keep = keep
+
+    @property
+    def versions_dir(self) -> Path:
+        return self.root / "versions"
+
+    @property
+    def current_file(self) -> Path:
+        return self.root / "CURRENT"
+
+    @contextmanager
+    def _locked(self):
+        """Serialises writers (threads or processes) on this store."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / ".lock", "a+b") as fh:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+    def current_version(self) -> str | None:
+        """Returns the name of the live version, or None when the store is empty."""
+        try:
+            name = self.current_file.read_text(encoding="utf-8").strip()
+        except FileNotFoundError:
+            return None
+        return name or None
+
+    def list_versions(self) -> list[str]:
+        """Returns the complete version folders, oldest first."""
+        if not self.versions_dir.is_dir():
+            return []
+        return sorted(
+            p.name for p in self.versions_dir.iterdir() if p.is_dir() and not p.name.startswith(".")
+        )
+
+    # ------------------------------------------------------------------ write
+    def save(
+        self,
+        index: CadIndex,
+        *,
+        checkpoint_hash: str,
+        checkpoint_trained: bool,
+        catalog_hash: str,
+        catalog_root: str,
+        resolution: int,
+        padding: int,
+        build_seconds: float = 0.0,
+        skipped: list[dict] | None = None,
+        make_current: bool = True,
+    ) -> StoredIndex:
+        """Writes ``index`` as a new version; moves `CURRENT` to it when ``make_current``."""
+        now = _dt.datetime.now(_dt.UTC)
+        tag = _sha256(f"{catalog_hash}:{checkpoint_hash}:{index.index_type}".encode())[:8]
+        blobs: dict[str, bytes] = {}
+        blobs["index.faiss"] = index.faiss_bytes()
+        buf = io.BytesIO()
+        np.save(buf, index.embeddings.astype(np.float32))
+        blobs["embeddings.npy"] = buf.getvalue()
+        blobs["idmap.json"] = json.dumps([r.to_json() for r in index.records]).encode("utf-8")
+        files = {n: {"sha256": _sha256(b), "bytes": len(b)} for n, b in blobs.items()}
+
+        with self._locked():
+            version = f"{now.strftime('%Y%m%dT%H%M%S%fZ')}-{tag}"
+            while (self.versions_dir / version).exists():
+                time.sleep(1e-3)
+                now = _dt.datetime.now(_dt.UTC)
+                version = f"{now.strftime('%Y%m%dT%H%M%S%fZ')}-{tag}"
+            manifest = Manifest(
+                version=version,
+                checkpoint_hash=checkpoint_hash,
+                checkpoint_trained=bool(checkpoint_trained),
+                catalog_hash=catalog_hash,
+                catalog_root=str(catalog_root),
+                count=index.size,
+                dimension=index.dimension,
+                index_type=index.index_type,
+                resolution=int(resolution),
+                padding=int(padding),
+                build_time=now.isoformat(timespec="seconds").replace("+00:00", "Z"),
+                build_seconds=float(build_seconds),
+                skipped=list(skipped or []),
+                files=files,
+            )
+            self.versions_dir.mkdir(parents=True, exist_ok=True)
+            tmp = self.versions_dir / f".tmp-{version}"
+            tmp.mkdir()
+            try:
+                for name, data in blobs.items():
+                    write_bytes_atomic(tmp / name, data)
+                write_text_atomic(tmp / "manifest.json", manifest.to_json())
+                final = self.versions_dir / version
+                os.replace(tmp, final)
+                fsync_dir(self.versions_dir)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+            if make_current:
+                write_text_atomic(self.current_file, version + "\n")
+                self._prune(version)
+        return StoredIndex(manifest=manifest, index=index, path=self.versions_dir / version)
+
+    def set_current(self, version: str) -> None:
+        """Moves `CURRENT` to an existing version (atomic)."""
+        if not (self.versions_dir / version / "manifest.json").is_file():
+            raise ValueError(f"`version` {version!r} is not a complete version in {self.root}")
+        with self._locked():
+            write_text_atomic(self.current_file, version + "\n")
+            self._prune(version)
+
+    def _prune(self, current: str) -> None:
+        """Deletes old versions beyond ``keep`` (never the current one) and stale temp folders."""
+        versions = [v for v in self.list_versions() if v != current]
+        for old in versions[: max(0, len(versions) - (self.keep - 1))]:
+            shutil.rmtree(self.versions_dir / old, ignore_errors=True)
+        for tmp in self.versions_dir.glob(".tmp-*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    # ------------------------------------------------------------------- read
+    def load(
+        self,
+        version: str | None = None,
+        *,
+        expected_checkpoint_hash: str | None = None,
+        expected_catalog_hash: str | None = None,
+        expected_index_type: str | None = None,
+    ) -> StoredIndex:
+        """Returns the verified index of ``version`` (default: `CURRENT`).
+
+        Raises:
+            FileNotFoundError: the store holds no current version.
+            IndexMismatchError: the manifest differs from an expected hash or type.
+            IndexCorruptError: a file is missing, fails its checksum or does not parse.
+        """
+        version = version or self.current_version()
+        if version is None:
+            raise FileNotFoundError(f"{self.current_file}: no index has been built yet")
+        folder = self.versions_dir / version
+        manifest_path = folder / "manifest.json"
+        try:
+            manifest = Manifest.from_json(manifest_path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise IndexCorruptError(manifest_path, "missing") from None
+        except (OSError, ValueError, TypeError, UnicodeDecodeError) as exc:
+            raise IndexCorruptError(manifest_path, f"does not parse ({exc})") from None
+        if manifest.format != STORE_FORMAT:
+            raise IndexMismatchError(manifest_path, "format", manifest.format, STORE_FORMAT)
+        for name, stored, expected in (
+            ("checkpoint_hash", manifest.checkpoint_hash, expected_checkpoint_hash),
+            ("catalog_hash", manifest.catalog_hash, expected_catalog_hash),
+            ("index_type", manifest.index_type, expected_index_type),
+        ):
+            if expected is not None and stored != expected:
+                raise IndexMismatchError(manifest_path, name, stored, expected)
+
+        blobs: dict[str, bytes] = {}
+        for name in FILES:
+            path = folder / name
+            meta = manifest.files.get(name)
+            if not isinstance(meta, dict) or "sha256" not in meta:
+                raise IndexCorruptError(manifest_path, f"no checksum for {name}")
+            try:
+                data = path.read_bytes()
+            except FileNotFoundError:
+                raise IndexCorruptError(path, "missing") from None
+            if _sha256(data) != meta["sha256"]:
+                raise IndexCorruptError(path, "checksum mismatch (file damaged)")
+            blobs[name] = data
+
+        try:
+            fidx = CadIndex.faiss_from_bytes(blobs["index.faiss"])
+        except ValueError as exc:
+            raise IndexCorruptError(folder / "index.faiss", str(exc)) from None
+        try:
+            emb = np.load(io.BytesIO(blobs["embeddings.npy"]), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise IndexCorruptError(folder / "embeddings.npy", f"does not parse ({exc})") from None
+        try:
+            records = [CadRecord.from_json(r) for r in json.loads(blobs["idmap.json"])]
+        except (ValueError, TypeError) as exc:
+            raise IndexCorruptError(folder / "idmap.json", f"does not parse ({exc})") from None
+        if len(records) != manifest.count or emb.shape != (manifest.count, manifest.dimension):
+            raise IndexCorruptError(
+                manifest_path,
+                f"count/dimension {manifest.count}x{manifest.dimension} disagree with the files "
+                f"({len(records)} ids, embeddings {emb.shape})",
+            )
+        try:
+            index = CadIndex(emb, records, manifest.index_type, faiss_index=fidx)
+        except ValueError as exc:
+            raise IndexCorruptError(folder / "index.faiss", str(exc)) from None
+        return StoredIndex(manifest=manifest, index=index, path=folder)

@@ -1,0 +1,185 @@
+"""The FastAPI app factory: ``create_app(settings) -> FastAPI``.
+
+Startup (the lifespan) pins the torch and FAISS thread counts, starts the micro-batcher and
+loads or builds the index in a background thread: ``/health/live`` answers at once,
+``/health/ready`` only once an index is live (the first start of the embedded default
+generates and embeds 3,049 CADs; a warm start loads the persisted index).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+
+from service.batcher import MicroBatcher
+from service.errors import register_error_handlers
+from service.metrics import BodyLimitMiddleware, MetricsMiddleware, ServiceMetrics
+from service.rebuild import RebuildManager, build_serving_index
+from service.routes import ROUTERS
+from service.settings import Settings
+from service.state import IndexHolder
+
+log = logging.getLogger("cadret.service")
+
+API_DESCRIPTION = """CAD retrieval for scanned objects.
+
+`POST /retrieve` embeds each object (a 32^3 voxel grid with its scale, or points with an
+oriented box) with the encoder and returns the most similar CADs of the index: id, category,
+**score = cosine similarity (higher is better)**, rank and a 4x4 transform placing the
+normalised CAD into the object's box. See docs/API.md.
+"""
+
+
+class StartupState:
+    """What the startup thread is doing (for /health/ready and the logs)."""
+
+    def __init__(self) -> None:
+        self.stage = "starting"
+        self.done = 0
+        self.total = 0
+        self.error: str | None = None
+        self.cad_root: Path | None = None
+        self.checkpoint: Path | None = None
+        self.seconds: float | None = None
+        self.built: bool | None = None
+        self.finished = threading.Event()
+
+    def progress(self, stage: str, done: int, total: int) -> None:
+        self.stage, self.done, self.total = stage, done, total
+
+    def describe(self) -> str:
+        if self.error:
+            return f"startup failed: {self.error}"
+        if self.total:
+            return f"startup: {self.stage} {self.done}/{self.total}"
+        return f"startup: {self.stage}"
+
+
+def configure_threads(settings: Settings) -> None:
+    """Pins torch's and FAISS's thread counts (never the libraries' all-cores defaults).
+
+    OpenMP keeps these counts per thread, so this runs in every thread that embeds or
+    searches: the event loop, the encoder thread, the startup and rebuild threads.
+    """
+    import torch
+
+    from index.faiss_index import set_faiss_threads
+
+    torch.set_num_threads(settings.torch_threads)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass  # already set in this process (only allowed once)
+    set_faiss_threads(settings.faiss_threads)
+    log.debug(
+        "threads (%s): torch %d, faiss %d",
+        threading.current_thread().name,
+        settings.torch_threads,
+        settings.faiss_threads,
+    )
+
+
+def _embed(encoder, occupancy, scale):
+    """The batcher's encoder call: (B, R, R, R) bool, (B, 3) -> (B, E) float32."""
+    from model.encoder import embed_numpy
+
+    return embed_numpy(encoder, occupancy, scale, batch_size=max(1, len(occupancy)), device="cpu")
+
+
+def _startup(app: FastAPI) -> None:
+    """Resolves the CAD folder and checkpoint, loads or builds the index, makes it live."""
+    from service.defaults import resolve_cad_root, resolve_checkpoint
+
+    settings: Settings = app.state.settings
+    state: StartupState = app.state.startup
+    start = time.perf_counter()
+    try:
+        configure_threads(settings)
+        state.stage = "checkpoint"
+        state.checkpoint = resolve_checkpoint(settings)
+        state.stage = "database"
+        state.cad_root = resolve_cad_root(settings)
+        built = build_serving_index(
+            settings, state.cad_root, state.checkpoint, settings.index_type, state.progress
+        )
+        serving = built.serving
+        app.state.holder.swap(serving)
+        app.state.metrics.set_index(serving.version, serving.index.size, serving.index.index_type, serving.trained)
+        state.built = built.built
+        state.seconds = time.perf_counter() - start
+        state.stage = "ready"
+        log.info(
+            "ready in %.2f s: index %s, %d CADs, %s, checkpoint %s (%s)",
+            state.seconds,
+            serving.version,
+            serving.index.size,
+            "built" if built.built else "loaded from disk",
+            state.checkpoint,
+            "trained" if serving.trained else "UNTRAINED: freshly initialised weights",
+        )
+    except Exception as exc:  # ready stays false and says why
+        state.error = f"{type(exc).__name__}: {exc}"
+        log.exception("startup failed")
+    finally:
+        state.finished.set()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Returns the service app for ``settings`` (default: read from the environment)."""
+    settings = settings or Settings()
+    metrics = ServiceMetrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        configure_threads(settings)
+        log.info("threads: torch %d, faiss %d", settings.torch_threads, settings.faiss_threads)
+        batcher = MicroBatcher(
+            _embed,
+            max_batch=settings.max_batch,
+            max_wait_ms=settings.max_wait_ms,
+            on_batch=lambda n, s: (metrics.batch_size.observe(n), metrics.batch_seconds.observe(s)),
+            thread_init=lambda: configure_threads(settings),
+        )
+        await batcher.start()
+        app.state.batcher = batcher
+        task = asyncio.get_running_loop().run_in_executor(None, _startup, app)
+        try:
+            yield
+        finally:
+            await batcher.stop()
+            if not task.done():
+                log.info("shutting down while the startup build runs; it finishes in the background")
+
+    app = FastAPI(
+        title="cadret",
+        version="0.1.0",
+        description=API_DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.state.holder = IndexHolder()
+    app.state.startup = StartupState()
+    app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
+    register_error_handlers(app)
+    for router in ROUTERS:
+        app.include_router(router)
+    # outermost last: metrics see every response, 413s included
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    return app
+
+
+def wait_ready(app: FastAPI, timeout: float = 600.0) -> None:
+    """Blocks until the startup thread finished; RuntimeError when it failed or timed out."""
+    state: StartupState = app.state.startup
+    if not state.finished.wait(timeout):
+        raise RuntimeError(f"service not ready after {timeout} s ({state.describe()})")
+    if state.error:
+        raise RuntimeError(state.describe())

@@ -1,0 +1,170 @@
+"""Micro-batching: concurrent requests' objects embedded together in one encoder call.
+
+Requests put their grids on a queue; one worker takes the first waiting item, then keeps
+collecting until ``max_batch`` objects are gathered, ``max_wait_ms`` has passed, or every
+request waiting for an embedding is already in hand (a lone request never waits), and runs
+the encoder once, in a single dedicated thread (the event loop stays free, and torch's own
+thread pool is the only parallelism, so 2 cores are never oversubscribed). While the encoder
+runs, new requests queue up and form the next batch, so under load batches fill by
+themselves. Items are grouped by encoder: during an index swap, a request is always embedded
+by the encoder of the index snapshot it holds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# (encoder, occupancy (B, R, R, R) bool, scale (B, 3) float32) -> (B, E) float32
+EmbedFn = Callable[[object, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class _Item:
+    encoder: object
+    occupancy: np.ndarray  # (n, R, R, R) bool
+    scale: np.ndarray  # (n, 3) float32
+    future: asyncio.Future = field(repr=False)
+
+
+class MicroBatcher:
+    """Batches ``embed`` calls from concurrent coroutines into few encoder calls.
+
+    Args:
+        embed_fn: the encoder call, run in one worker thread.
+        max_batch: most objects per encoder call (a single larger request runs alone).
+        max_wait_ms: longest time the first item of a batch waits for company.
+        on_batch: called with (objects, seconds) after each encoder call (metrics).
+        thread_init: run once in the encoder thread (thread counts are per thread in OpenMP).
+    """
+
+    def __init__(
+        self,
+        embed_fn: EmbedFn,
+        max_batch: int = 64,
+        max_wait_ms: float = 2.0,
+        on_batch: Callable[[int, float], None] | None = None,
+        thread_init: Callable[[], None] | None = None,
+    ) -> None:
+        if max_batch < 1:
+            raise ValueError(f"`max_batch` must be >= 1, got {max_batch}")
+        if max_wait_ms < 0:
+            raise ValueError(f"`max_wait_ms` must be >= 0, got {max_wait_ms}")
+        self.embed_fn = embed_fn
+        self.max_batch = int(max_batch)
+        self.max_wait = float(max_wait_ms) / 1000.0
+        self.on_batch = on_batch
+        self.calls = 0  # encoder calls made (for tests and benchmarks)
+        self._inflight = 0  # embed() calls waiting for their result
+        self._queue: asyncio.Queue[_Item] | None = None
+        self._task: asyncio.Task | None = None
+        self._executor = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="cadret-encoder", initializer=thread_init
+        )
+        self._pending: list[_Item] = []
+
+    async def start(self) -> None:
+        """Starts the worker on the running event loop."""
+        if self._task is None:
+            self._queue = asyncio.Queue()
+            self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def stop(self) -> None:
+        """Stops the worker; waiting requests get a RuntimeError."""
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+        for item in self._pending:
+            if not item.future.done():
+                item.future.set_exception(RuntimeError("service is shutting down"))
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+    async def embed(self, encoder: object, occupancy: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """Returns the (n, E) embeddings of ``occupancy`` (n, R, R, R) bool and ``scale`` (n, 3)."""
+        if self._queue is None:
+            raise RuntimeError("MicroBatcher.start() was not called")
+        future = asyncio.get_running_loop().create_future()
+        self._inflight += 1
+        try:
+            await self._queue.put(_Item(encoder, occupancy, np.asarray(scale, np.float32), future))
+            return await future
+        finally:
+            self._inflight -= 1
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        queue = self._queue
+        if queue is None:
+            raise RuntimeError("MicroBatcher.start() was not called")
+        while True:
+            if not self._pending:
+                self._pending.append(await queue.get())
+            deadline = loop.time() + self.max_wait
+            # gather company for the first item until the batch is full or the wait is over
+            while self._count(self._pending[0].encoder) < self.max_batch:
+                if len(self._pending) >= self._inflight:
+                    break  # every waiting request is in hand: waiting longer only adds latency
+                try:
+                    self._pending.append(queue.get_nowait())
+                    continue
+                except asyncio.QueueEmpty:
+                    pass
+                remaining = deadline - loop.time()
+                if remaining <= 0:
+                    break
+                try:
+                    self._pending.append(await asyncio.wait_for(queue.get(), remaining))
+                except TimeoutError:
+                    break
+            batch = self._take_batch()
+            await self._process(loop, batch)
+
+    def _count(self, encoder: object) -> int:
+        return sum(len(i.occupancy) for i in self._pending if i.encoder is encoder)
+
+    def _take_batch(self) -> list[_Item]:
+        """Removes and returns the next batch: items of the first item's encoder, up to max_batch."""
+        first = self._pending[0]
+        batch, rest, total = [], [], 0
+        for item in self._pending:
+            fits = total == 0 or total + len(item.occupancy) <= self.max_batch
+            if item.encoder is first.encoder and fits:
+                batch.append(item)
+                total += len(item.occupancy)
+            else:
+                rest.append(item)
+        self._pending = rest
+        return batch
+
+    async def _process(self, loop: asyncio.AbstractEventLoop, batch: list[_Item]) -> None:
+        live = [i for i in batch if not i.future.done()]  # a client may have gone away
+        if not live:
+            return
+        occ = np.concatenate([i.occupancy for i in live], axis=0)  # (B, R, R, R)
+        scale = np.concatenate([i.scale for i in live], axis=0)  # (B, 3)
+        start = time.perf_counter()
+        try:
+            emb = await loop.run_in_executor(self._executor, self.embed_fn, live[0].encoder, occ, scale)
+        except Exception as exc:  # the encoder failed: every waiting request learns why
+            for item in live:
+                if not item.future.done():
+                    item.future.set_exception(exc)
+            return
+        self.calls += 1
+        if self.on_batch is not None:
+            self.on_batch(len(occ), time.perf_counter() - start)
+        offset = 0
+        for item in live:
+            n = len(item.occupancy)
+            if not item.future.done():
+                item.future.set_result(emb[offset : offset + n])
+            offset += n

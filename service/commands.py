@@ -1,0 +1,204 @@
+"""`cadret serve` (uvicorn) and `cadret retrieve` (a client of the service, or a local index)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    """Adds `cadret serve` and `cadret retrieve`."""
+    p = subparsers.add_parser("serve", help="run the retrieval service (settings from CADRET_* env)")
+    p.add_argument("--host", default=None, help="bind address (CADRET_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="port (CADRET_PORT, default 8000)")
+    p.add_argument("--cads", type=Path, default=None, help="CAD folder (CADRET_CAD_ROOT)")
+    p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (CADRET_CHECKPOINT)")
+    p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (CADRET_CACHE_DIR)")
+    p.add_argument("--index-type", choices=("flat", "hnsw", "ivf"), default=None)
+    p.set_defaults(func=_serve)
+
+    r = subparsers.add_parser(
+        "retrieve", help="retrieve CADs for a voxel grid or points + box (service or local index)"
+    )
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--voxels", type=Path, help=".npz with `occupancy` (R,R,R) bool and `scale` (3,)")
+    src.add_argument("--points", type=Path, help="points file: .npy (N,3), .npz `points`, .txt/.xyz, .ply/.obj")
+    r.add_argument("--center", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box centre (points)")
+    r.add_argument("--extents", type=float, nargs=3, metavar=("X", "Y", "Z"), help="box full extents")
+    r.add_argument("--yaw", type=float, default=None, help="box yaw in radians about --up")
+    r.add_argument("--up", choices=("y", "z"), default="y", help="world up axis for --yaw")
+    r.add_argument("--quaternion", type=float, nargs=4, metavar=("W", "X", "Y", "Z"), default=None)
+    r.add_argument("--top-k", type=int, default=5)
+    r.add_argument("--category", action="append", default=None, help="category filter (repeatable)")
+    r.add_argument("--exclude", action="append", default=None, help="CAD id to exclude (repeatable)")
+    where = r.add_mutually_exclusive_group()
+    where.add_argument("--url", default="http://127.0.0.1:8000", help="service URL (default)")
+    where.add_argument("--index", type=Path, default=None, help="query a local index store instead")
+    r.add_argument("--checkpoint", type=Path, default=None, help="checkpoint of the local --index")
+    r.add_argument("--json", action="store_true", help="print the raw JSON response")
+    r.set_defaults(func=_retrieve)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import logging
+
+    import uvicorn
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    overrides = {
+        k: v
+        for k, v in {
+            "host": args.host, "port": args.port, "cad_root": args.cads, "checkpoint": args.checkpoint,
+            "cache_dir": args.cache_dir, "index_type": args.index_type,
+        }.items()
+        if v is not None
+    }
+    settings = Settings(**overrides)
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = create_app(settings)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower(), workers=1)
+    return 0
+
+
+def _read_points(path: Path):
+    import numpy as np
+
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        pts = np.load(path)
+    elif suffix == ".npz":
+        with np.load(path) as z:
+            if "points" not in z:
+                raise ValueError(f"--points {path}: no array `points` in the .npz")
+            pts = z["points"]
+    elif suffix in (".txt", ".xyz", ".csv"):
+        pts = np.loadtxt(path, delimiter="," if suffix == ".csv" else None, usecols=(0, 1, 2))
+    else:
+        import trimesh
+
+        pts = np.asarray(trimesh.load(path, process=False).vertices)
+    pts = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+    return pts
+
+
+def _request_body(args: argparse.Namespace) -> dict:
+    """Returns the /retrieve JSON body described by the command-line arguments."""
+    import base64
+
+    import numpy as np
+
+    box = None
+    if args.center is not None or args.extents is not None:
+        if args.center is None or args.extents is None:
+            raise ValueError("--center and --extents go together")
+        rotation = {"quaternion": [1.0, 0.0, 0.0, 0.0]}
+        if args.yaw is not None:
+            rotation = {"yaw": args.yaw, "up": args.up}
+        elif args.quaternion is not None:
+            rotation = {"quaternion": list(args.quaternion)}
+        box = {"center": list(args.center), "extents": list(args.extents), "rotation": rotation}
+    if args.voxels is not None:
+        with np.load(args.voxels) as z:
+            if "occupancy" not in z:
+                raise ValueError(f"--voxels {args.voxels}: no array `occupancy` in the .npz")
+            occ = np.asarray(z["occupancy"]).astype(bool)
+            scale = z["scale"].tolist() if "scale" in z else None
+        if occ.ndim == 1:  # bit-packed, as in the crop files
+            raise ValueError(f"--voxels {args.voxels}: `occupancy` must be an (R, R, R) grid")
+        obj = {
+            "voxels": {"packed": base64.b64encode(np.packbits(occ.reshape(-1)).tobytes()).decode()},
+            "resolution": int(occ.shape[0]),
+        }
+        if scale is not None:
+            obj["scale"] = scale
+        if box is not None:
+            obj["box"] = box
+    else:
+        if box is None:
+            raise ValueError("--points needs --center and --extents (the object's box)")
+        pts = _read_points(args.points)
+        obj = {"points": {"base64": base64.b64encode(pts.astype("<f4").tobytes()).decode()}, "box": box}
+    body = {"objects": [obj], "top_k": args.top_k}
+    if args.category:
+        body["categories"] = args.category
+    if args.exclude:
+        body["exclude"] = args.exclude
+    return body
+
+
+def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dict:
+    """Answers a /retrieve body from a local index store, without a server."""
+    import numpy as np
+
+    from geometry import GridSpec, placement
+    from index.store import IndexStore
+    from model.checkpoint import load_checkpoint
+    from readers.shapenet import resolve_category
+    from service.query import query_grid
+    from service.schemas import RetrieveRequest
+
+    if checkpoint is None:
+        raise ValueError("--index needs --checkpoint (the checkpoint the index was built with)")
+    loaded = load_checkpoint(checkpoint)
+    stored = IndexStore(index_dir).load(expected_checkpoint_hash=loaded.content_hash)
+    from model.encoder import embed_numpy
+
+    req = RetrieveRequest.model_validate(body)
+    spec = GridSpec(resolution=stored.manifest.resolution, padding=stored.manifest.padding)
+    grids = [query_grid(o, spec, 10**9, f"objects[{i}]") for i, o in enumerate(req.objects)]
+    emb = embed_numpy(loaded.encoder.eval(), np.stack([g.occupancy for g in grids]),
+                      np.stack([g.scale for g in grids]).astype(np.float32), device="cpu")
+    allowed = (
+        stored.index.rows_for_synsets([resolve_category(c) for c in req.categories]) if req.categories else None
+    )
+    excluded = stored.index.rows_for_ids(req.exclude) if req.exclude else None
+    scores, rows = stored.index.search(emb, req.top_k, allowed=allowed, excluded=excluded)
+    results = []
+    for g, s_row, r_row in zip(grids, scores, rows, strict=True):
+        matches = []
+        for rank, (s, r) in enumerate(zip(s_row, r_row, strict=True), start=1):
+            if r < 0:
+                break
+            rec = stored.index.records[int(r)]
+            matches.append({"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
+                            "score": float(s), "rank": rank,
+                            "transform": placement(rec.center, rec.extents, g.box).tolist()})
+        results.append({"matches": matches})
+    return {"index_version": stored.manifest.version, "results": results}
+
+
+def _retrieve(args: argparse.Namespace) -> int:
+    if args.top_k < 1:
+        raise ValueError(f"--top-k must be >= 1, got {args.top_k}")
+    body = _request_body(args)
+    if args.index is not None:
+        from service.errors import ServiceError
+
+        try:
+            answer = _local_retrieve(body, args.index, args.checkpoint)
+        except ServiceError as exc:
+            raise ValueError(exc.message) from None
+    else:
+        import httpx
+
+        try:
+            response = httpx.post(args.url.rstrip("/") + "/retrieve", json=body, timeout=60.0)
+        except httpx.HTTPError as exc:
+            print(f"cadret retrieve: cannot reach {args.url}: {exc}", file=sys.stderr)
+            return 1
+        answer = response.json()
+        if response.status_code != 200:
+            err = answer.get("error", {})
+            print(f"cadret retrieve: HTTP {response.status_code}: {err.get('message', answer)}", file=sys.stderr)
+            return 1
+    if args.json:
+        print(json.dumps(answer, indent=2))
+        return 0
+    print(f"index {answer['index_version']}")
+    for match in answer["results"][0]["matches"]:
+        print(f"{match['rank']:>3}  {match['score']:.4f}  {match['cad_id']}  ({match['category']})")
+    return 0

@@ -1,0 +1,152 @@
+"""Every domain exception mapped to an HTTP status, in this one place.
+
+Errors are JSON ``{"error": {"status", "code", "message", "field"}}`` where ``field`` names
+the request field at fault in the form ``objects[0].box.extents``. Client mistakes are 4xx;
+a 5xx only ever means a fault of the service.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from geometry import MeshLoadError
+from index.store import IndexCorruptError, IndexMismatchError
+
+log = logging.getLogger("cadret.service")
+
+# union tags that pydantic puts into error locations (see service/schemas.py)
+_OBJECT_TAGS = ("voxels", "points")
+_UNION_TAGS = {
+    "voxels": ("dense", "indices", "packed"),
+    "rotation": ("quaternion", "matrix", "yaw"),
+    "points": ("list", "base64"),
+}
+
+
+class ServiceError(Exception):
+    """Base of the service's domain errors: a status, a code, a message and maybe a field."""
+
+    status = 500
+    code = "internal_error"
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.field = field
+
+
+class InvalidInputError(ServiceError):
+    """A request field is well-formed JSON but not acceptable (NaN, wrong grid size, ...)."""
+
+    status = 422
+    code = "invalid_input"
+
+
+class LimitExceededError(ServiceError):
+    """A configured limit (objects, points, top_k) is exceeded."""
+
+    status = 422
+    code = "limit_exceeded"
+
+
+class BodyTooLargeError(ServiceError):
+    status = 413
+    code = "body_too_large"
+
+
+class NotFoundError(ServiceError):
+    status = 404
+    code = "not_found"
+
+
+class NotReadyError(ServiceError):
+    status = 503
+    code = "not_ready"
+
+
+class AdminDisabledError(ServiceError):
+    """No admin token is configured, so admin endpoints are off."""
+
+    status = 403
+    code = "admin_disabled"
+
+
+class UnauthorizedError(ServiceError):
+    status = 401
+    code = "unauthorized"
+
+
+class ForbiddenPathError(ServiceError):
+    """A rebuild asked for a folder outside the allowed roots."""
+
+    status = 403
+    code = "path_not_allowed"
+
+
+class JobRunningError(ServiceError):
+    status = 409
+    code = "rebuild_running"
+
+
+def format_loc(loc: tuple | list) -> str:
+    """Returns a pydantic location as ``objects[0].box.extents`` (union tags dropped)."""
+    parts: list[str] = []
+    items = [x for x in loc if x != "body"]
+    for i, item in enumerate(items):
+        prev = items[i - 1] if i else None
+        tags = _OBJECT_TAGS if isinstance(prev, int) else _UNION_TAGS.get(prev, ())
+        if isinstance(item, str) and item in tags:
+            continue  # the discriminator tag pydantic inserts, not a field of the request
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        else:
+            parts.append(("." if parts else "") + str(item))
+    return "".join(parts) or "body"
+
+
+def error_json(status: int, code: str, message: str, field: str | None = None, **extra) -> JSONResponse:
+    """Returns the JSON error response."""
+    body = {"status": status, "code": code, "message": message, "field": field}
+    body.update(extra)
+    headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+    return JSONResponse({"error": body}, status_code=status, headers=headers)
+
+
+def register_error_handlers(app: FastAPI) -> None:
+    """Installs the exception handlers of the app."""
+
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return error_json(exc.status, exc.code, exc.message, exc.field)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = exc.errors()
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        field = format_loc(first.get("loc", ()))
+        details = [
+            {"field": format_loc(e.get("loc", ())), "message": str(e.get("msg", ""))}
+            for e in errors[:20]
+        ]
+        kind = "malformed_json" if first.get("type") == "json_invalid" else "invalid_request"
+        return error_json(422, kind, f"{field}: {first.get('msg')}", field, details=details)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        return error_json(exc.status_code, code, str(exc.detail))
+
+    @app.exception_handler(MeshLoadError)
+    async def _mesh_error(request: Request, exc: MeshLoadError) -> JSONResponse:
+        return error_json(404, "mesh_unreadable", str(exc))
+
+    @app.exception_handler(IndexCorruptError)
+    @app.exception_handler(IndexMismatchError)
+    async def _index_error(request: Request, exc: Exception) -> JSONResponse:
+        log.error("index error: %s", exc)
+        return error_json(503, "index_unavailable", str(exc))

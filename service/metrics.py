@@ -1,0 +1,160 @@
+"""Prometheus metrics of one app (its own registry, so several apps can live in one process)."""
+
+from __future__ import annotations
+
+import time
+
+from prometheus_client import (
+    CONTENT_TYPE_LATEST,
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    generate_latest,
+)
+
+LATENCY_BUCKETS = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
+
+
+class ServiceMetrics:
+    """Request counts and latencies by route and status, encoder batch sizes, index size/version."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.requests = Counter(
+            "cadret_http_requests", "HTTP requests", ["method", "route", "status"], registry=r
+        )
+        self.latency = Histogram(
+            "cadret_http_request_duration_seconds",
+            "HTTP request latency",
+            ["method", "route", "status"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.batch_size = Histogram(
+            "cadret_encoder_batch_size", "objects per encoder call", buckets=BATCH_BUCKETS, registry=r
+        )
+        self.batch_seconds = Histogram(
+            "cadret_encoder_batch_duration_seconds", "encoder call time", buckets=LATENCY_BUCKETS, registry=r
+        )
+        self.objects = Counter("cadret_retrieved_objects", "objects retrieved", registry=r)
+        self.index_size = Gauge("cadret_index_size", "CADs in the live index", registry=r)
+        self.index_info = Gauge(
+            "cadret_index_info",
+            "the live index (value 1): version, type, checkpoint trained or not",
+            ["version", "index_type", "checkpoint_trained"],
+            registry=r,
+        )
+        self.index_swaps = Counter("cadret_index_swaps", "index versions swapped in", registry=r)
+        self.rebuilds = Counter("cadret_rebuild_jobs", "finished rebuild jobs", ["status"], registry=r)
+
+    def set_index(self, version: str, size: int, index_type: str, trained: bool) -> None:
+        """Publishes the live index."""
+        self.index_info.clear()
+        self.index_info.labels(version, index_type, str(bool(trained)).lower()).set(1)
+        self.index_size.set(size)
+
+    def render(self) -> tuple[bytes, str]:
+        """Returns the exposition text and its content type."""
+        return generate_latest(self.registry), CONTENT_TYPE_LATEST
+
+
+class MetricsMiddleware:
+    """Pure ASGI middleware timing every HTTP request by route template and status."""
+
+    def __init__(self, app, metrics: ServiceMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        start = time.perf_counter()
+        status = {"code": 500}
+
+        async def send_wrapper(message) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            route = scope.get("route")
+            # the template (/cads/{synset}/{model_id}), never the raw path: bounded label values
+            path = getattr(route, "path", None) or "unmatched"
+            labels = (scope.get("method", ""), path, str(status["code"]))
+            self.metrics.requests.labels(*labels).inc()
+            self.metrics.latency.labels(*labels).observe(time.perf_counter() - start)
+
+
+class BodyLimitMiddleware:
+    """Pure ASGI middleware answering 413 to bodies above ``max_bytes`` (declared or streamed)."""
+
+    def __init__(self, app, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        from service.errors import error_json
+
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            await self._reject(scope, receive, send, error_json)
+            return
+        seen = 0
+        too_large = False
+
+        async def limited_receive():
+            nonlocal seen, too_large
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.max_bytes:
+                    too_large = True
+                    raise _BodyTooLarge
+            return message
+
+        started = False
+        replaced = False
+
+        async def send_wrapper(message) -> None:
+            nonlocal started, replaced
+            if too_large:
+                # the app reacted to the cut-off body (FastAPI answers 400): answer 413 instead
+                if not replaced and not started:
+                    replaced = True
+                    await self._reject(scope, receive, send, error_json)
+                return
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, send_wrapper)
+        except _BodyTooLarge:
+            if not started and not replaced:
+                await self._reject(scope, receive, send, error_json)
+        except Exception:
+            if too_large and not started and not replaced:
+                await self._reject(scope, receive, send, error_json)
+            else:
+                raise
+
+    async def _reject(self, scope, receive, send, error_json) -> None:
+        response = error_json(
+            413,
+            "body_too_large",
+            f"request body exceeds CADRET_MAX_BODY_BYTES = {self.max_bytes} bytes",
+        )
+        await response(scope, receive, send)
+
+
+class _BodyTooLarge(Exception):
+    pass

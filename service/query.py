@@ -1,0 +1,177 @@
+"""Request objects -> voxel grids, scales and boxes, through the project's geometry code.
+
+Point queries are cropped and voxelised by ``geometry.voxelize_crop``, the function the
+training crops go through, so a query and a training crop of the same points are the same
+grid. Every problem raises ``InvalidInputError`` / ``LimitExceededError`` naming the field.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from dataclasses import dataclass
+
+import numpy as np
+
+from geometry import GridSpec, OrientedBox, scale_vector, voxelize_crop
+from service.errors import InvalidInputError, LimitExceededError
+from service.schemas import (
+    Base64Points,
+    Box,
+    DenseVoxels,
+    MatrixRotation,
+    PackedVoxels,
+    PointsObject,
+    QuaternionRotation,
+    SparseVoxels,
+    VoxelObject,
+    YawRotation,
+)
+
+
+@dataclass(frozen=True)
+class QueryGrid:
+    """One query object ready for the encoder.
+
+    occupancy: (R, R, R) bool; scale: (3,) float32 unit norm; box: where the transforms
+    place the CAD (the grid's own frame for voxel queries without a box).
+    """
+
+    occupancy: np.ndarray
+    scale: np.ndarray
+    box: OrientedBox
+
+
+def _decode_b64(text: str, field: str) -> bytes:
+    try:
+        return base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError):
+        raise InvalidInputError(f"`{field}` is not valid base64", field) from None
+
+
+def to_box(box: Box, field: str) -> OrientedBox:
+    """Returns the OrientedBox of a request box; InvalidInputError naming the bad sub-field."""
+    rot = box.rotation
+    try:
+        if isinstance(rot, QuaternionRotation):
+            sub = "rotation.quaternion"
+            return OrientedBox.from_quaternion(box.center, box.extents, rot.quaternion)
+        if isinstance(rot, MatrixRotation):
+            sub = "rotation.matrix"
+            return OrientedBox.from_matrix(box.center, box.extents, rot.matrix)
+        if isinstance(rot, YawRotation):
+            sub = "rotation.yaw"
+            return OrientedBox.from_yaw(box.center, box.extents, rot.yaw, up=rot.up)
+    except ValueError as exc:
+        msg = str(exc)
+        # geometry names the argument in backquotes: `extents`, `center`, `rotation`, ...
+        for name in ("extents", "center"):
+            if f"`{name}`" in msg:
+                sub = name
+        raise InvalidInputError(f"{field}.{sub}: {msg}", f"{field}.{sub}") from None
+    raise InvalidInputError(f"{field}.rotation: unsupported rotation", f"{field}.rotation")
+
+
+def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
+    """Returns the grid of a voxel query object."""
+    r = spec.resolution
+    if obj.resolution != r:
+        raise InvalidInputError(
+            f"{field}.resolution: the index uses {r}^3 grids, got resolution {obj.resolution}",
+            f"{field}.resolution",
+        )
+    v = obj.voxels
+    if isinstance(v, DenseVoxels):
+        try:
+            dense = np.asarray(v.dense, dtype=np.int64)
+        except ValueError:
+            dense = None  # ragged nested lists
+        if dense is None or dense.shape != (r, r, r):
+            shape = None if dense is None else dense.shape
+            raise InvalidInputError(
+                f"{field}.voxels.dense must have shape ({r}, {r}, {r}), got {shape or 'ragged lists'}",
+                f"{field}.voxels.dense",
+            )
+        if dense.size and (dense.min() < 0 or dense.max() > 1):
+            raise InvalidInputError(f"{field}.voxels.dense values must be 0 or 1", f"{field}.voxels.dense")
+        occ = dense.astype(bool)
+    elif isinstance(v, SparseVoxels):
+        idx = np.asarray(v.indices, dtype=np.int64).reshape(-1, 3)
+        if idx.size and (idx.min() < 0 or idx.max() >= r):
+            raise InvalidInputError(
+                f"{field}.voxels.indices must lie in [0, {r}) on every axis", f"{field}.voxels.indices"
+            )
+        occ = np.zeros((r, r, r), dtype=bool)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    elif isinstance(v, PackedVoxels):
+        raw = _decode_b64(v.packed, f"{field}.voxels.packed")
+        if len(raw) != r**3 // 8:
+            raise InvalidInputError(
+                f"{field}.voxels.packed must decode to {r**3 // 8} bytes (np.packbits of a {r}^3 "
+                f"grid), got {len(raw)}",
+                f"{field}.voxels.packed",
+            )
+        occ = np.unpackbits(np.frombuffer(raw, dtype=np.uint8)).astype(bool).reshape(r, r, r)
+    else:  # pragma: no cover - the schema admits nothing else
+        raise InvalidInputError(f"{field}.voxels: unsupported encoding", f"{field}.voxels")
+    if not occ.any():
+        raise InvalidInputError(f"{field}.voxels: the grid is empty (no occupied voxel)", f"{field}.voxels")
+
+    box = to_box(obj.box, f"{field}.box") if obj.box is not None else None
+    if obj.scale is not None:
+        s = np.asarray(obj.scale, dtype=np.float64)
+        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+            raise InvalidInputError(f"{field}.scale must be 3 finite numbers > 0, got {obj.scale}", f"{field}.scale")
+        scale = (s / np.linalg.norm(s)).astype(np.float32)
+    elif box is not None:
+        scale = scale_vector(box.extents)
+    else:
+        raise InvalidInputError(f"{field}.scale is required when no box is given", f"{field}.scale")
+    if box is None:
+        # the grid's own frame: centred, unit diagonal (extents = scale), no rotation
+        box = OrientedBox(np.zeros(3), scale.astype(np.float64), np.eye(3))
+    return QueryGrid(occupancy=occ, scale=scale, box=box)
+
+
+def decode_points(obj: PointsObject, max_points: int, field: str) -> np.ndarray:
+    """Returns the (N, 3) float64 world points of a points object."""
+    if isinstance(obj.points, Base64Points):
+        raw = _decode_b64(obj.points.base64, f"{field}.points.base64")
+        if len(raw) % 12:
+            raise InvalidInputError(
+                f"{field}.points.base64 must decode to a multiple of 12 bytes (float32 x, y, z), got {len(raw)}",
+                f"{field}.points.base64",
+            )
+        pts = np.frombuffer(raw, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        sub = f"{field}.points.base64"
+    else:
+        pts = np.asarray(obj.points, dtype=np.float64).reshape(-1, 3)
+        sub = f"{field}.points"
+    if len(pts) == 0:
+        raise InvalidInputError(f"{sub} holds no point", sub)
+    if len(pts) > max_points:
+        raise LimitExceededError(
+            f"{sub} holds {len(pts)} points, more than CADRET_MAX_POINTS = {max_points}", sub
+        )
+    if not np.all(np.isfinite(pts)):
+        raise InvalidInputError(f"{sub} contains NaN or infinite coordinates", sub)
+    return pts
+
+
+def points_query(obj: PointsObject, spec: GridSpec, max_points: int, field: str) -> QueryGrid:
+    """Returns the grid of a points + box query object (crop + voxelise, as training)."""
+    pts = decode_points(obj, max_points, field)
+    box = to_box(obj.box, f"{field}.box")
+    grid = voxelize_crop(pts, box, spec)
+    if grid.is_empty:
+        raise InvalidInputError(
+            f"{field}: empty crop, no point lies inside the box (+ padding)", f"{field}.points"
+        )
+    return QueryGrid(occupancy=grid.occupancy, scale=grid.scale, box=box)
+
+
+def query_grid(obj, spec: GridSpec, max_points: int, field: str) -> QueryGrid:
+    """Returns the grid of any request object."""
+    if isinstance(obj, VoxelObject):
+        return voxel_query(obj, spec, field)
+    return points_query(obj, spec, max_points, field)

@@ -1,0 +1,46 @@
+"""CAD metadata and mesh files of the live index."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import FileResponse
+
+from service.errors import NotFoundError
+from service.routes.deps import ServingDep
+
+router = APIRouter(tags=["cads"])
+
+
+def _record(serving, synset: str, model_id: str):
+    try:
+        return serving.index.record(f"{synset}/{model_id}")
+    except KeyError:
+        raise NotFoundError(f"no CAD {synset}/{model_id} in index {serving.version}", "cad_id") from None
+
+
+@router.get("/cads/{synset}/{model_id}", summary="metadata of one indexed CAD")
+async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
+    rec = _record(serving, synset, model_id)
+    return {
+        "cad_id": rec.cad_id,
+        "synset": rec.synset,
+        "model_id": rec.model_id,
+        "category": rec.category,
+        "center": list(rec.center),
+        "extents": list(rec.extents),
+        "mesh": f"/cads/{rec.synset}/{rec.model_id}/mesh",
+        "index_version": serving.version,
+    }
+
+
+@router.get(
+    "/cads/{synset}/{model_id}/mesh",
+    summary="the CAD's mesh file (OBJ, normalised ShapeNet frame)",
+    response_class=FileResponse,
+)
+async def cad_mesh(synset: str, model_id: str, serving: ServingDep) -> FileResponse:
+    rec = _record(serving, synset, model_id)
+    path = serving.cad_root / rec.mesh_path
+    if not path.is_file():
+        raise NotFoundError(f"mesh file of {rec.cad_id} is gone from {serving.cad_root}", "cad_id")
+    return FileResponse(path, media_type="model/obj", filename=path.name)

@@ -1,0 +1,31 @@
+"""Dependencies shared by the routes: the live snapshot, the batcher, the rebuild manager."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+
+from service.errors import NotReadyError
+from service.rebuild import check_admin
+from service.settings import SettingsDep
+from service.state import ServingIndex
+
+
+def get_serving(request: Request) -> ServingIndex:
+    """Returns the live index snapshot (held for the whole request); 503 before the first index."""
+    current = request.app.state.holder.current
+    if current is None:
+        raise NotReadyError(f"no index loaded yet ({request.app.state.startup.describe()})")
+    return current
+
+
+def require_admin(
+    settings: SettingsDep, authorization: Annotated[str | None, Header()] = None
+) -> None:
+    """Raises 403 when admin is disabled, 401 for a missing or wrong bearer token."""
+    check_admin(settings, authorization)
+
+
+ServingDep = Annotated[ServingIndex, Depends(get_serving)]
+AdminDep = Depends(require_admin)

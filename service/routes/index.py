@@ -1,0 +1,90 @@
+"""Index information and the admin rebuild endpoints."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+
+from service.rebuild import allowed_path
+from service.routes.deps import AdminDep, ServingDep
+from service.schemas import ErrorResponse, IndexInfo, JobInfo, RebuildRequest
+from service.settings import SettingsDep
+
+router = APIRouter(tags=["index"])
+
+_ADMIN_ERRORS = {
+    401: {"model": ErrorResponse, "description": "missing or wrong bearer token"},
+    403: {"model": ErrorResponse, "description": "admin disabled (no CADRET_ADMIN_TOKEN) or path not allowed"},
+}
+
+
+@router.get("/index", response_model=IndexInfo, summary="the live index")
+async def index_info(serving: ServingDep) -> IndexInfo:
+    from readers.shapenet import synset_name
+
+    m = serving.manifest
+    cats = {}
+    for synset, count in serving.index.categories().items():
+        try:
+            name = synset_name(synset)
+        except ValueError:
+            name = synset
+        cats[synset] = {"name": name, "count": count}
+    return IndexInfo(
+        version=m.version,
+        count=m.count,
+        dimension=m.dimension,
+        index_type=m.index_type,
+        categories=cats,
+        checkpoint={
+            "path": str(serving.checkpoint_path),
+            "content_hash": m.checkpoint_hash,
+            "trained": m.checkpoint_trained,
+            "record": serving.checkpoint_record,
+        },
+        catalog={"root": m.catalog_root, "content_hash": m.catalog_hash},
+        build_time=m.build_time,
+        build_seconds=m.build_seconds,
+        resolution=m.resolution,
+        padding=m.padding,
+        skipped=m.skipped,
+    )
+
+
+@router.post(
+    "/index/rebuild",
+    status_code=202,
+    response_model=JobInfo,
+    dependencies=[AdminDep],
+    summary="start a background rebuild (admin)",
+    responses={**_ADMIN_ERRORS, 409: {"model": ErrorResponse, "description": "a rebuild job is running"}},
+)
+async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest | None = None) -> JSONResponse:
+    body = body or RebuildRequest()
+    startup = request.app.state.startup
+    current = request.app.state.holder.current
+    base_root = current.cad_root if current else startup.cad_root
+    base_ckpt = current.checkpoint_path if current else startup.checkpoint
+    # the folders the service already serves are allowed implicitly
+    implicit = tuple(p for p in (base_root, base_ckpt) if p is not None)
+    cad_root = allowed_path(settings, body.cad_root, "cad_root", implicit) if body.cad_root else base_root
+    checkpoint = (
+        allowed_path(settings, body.checkpoint, "checkpoint", implicit) if body.checkpoint else base_ckpt
+    )
+    if cad_root is None or checkpoint is None:
+        from service.errors import NotReadyError
+
+        raise NotReadyError("the service has not resolved its CAD folder and checkpoint yet")
+    job = request.app.state.jobs.start(cad_root, checkpoint, body.index_type or settings.index_type)
+    return JSONResponse(job.to_json(), status_code=202, headers={"Location": f"/index/jobs/{job.id}"})
+
+
+@router.get(
+    "/index/jobs/{job_id}",
+    response_model=JobInfo,
+    dependencies=[AdminDep],
+    summary="status and progress of a rebuild job (admin)",
+    responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse}},
+)
+async def job_status(job_id: str, request: Request) -> dict:
+    return request.app.state.jobs.get(job_id).to_json()

@@ -1,0 +1,107 @@
+"""POST /retrieve: scanned objects in, ranked CADs with scores and placements out."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+from fastapi import APIRouter, Request
+
+from geometry import GridSpec, placement
+from service.errors import InvalidInputError, LimitExceededError
+from service.query import query_grid
+from service.routes.deps import ServingDep
+from service.schemas import ErrorResponse, Match, ObjectResult, RetrieveRequest, RetrieveResponse
+from service.settings import Settings, SettingsDep
+
+router = APIRouter(tags=["retrieve"])
+
+
+def _filters(body: RetrieveRequest, serving) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Returns (allowed rows or None, excluded rows or None) of the request's filters."""
+    from readers.shapenet import resolve_category
+
+    allowed = None
+    if body.categories is not None:
+        index = serving.index
+        known = index.categories()
+        synsets = []
+        for i, name in enumerate(body.categories):
+            field = f"categories[{i}]"
+            try:
+                synset = resolve_category(name)
+            except ValueError as exc:
+                raise InvalidInputError(f"{field}: {exc}", field) from None
+            if synset not in known:
+                raise InvalidInputError(
+                    f"{field}: no CAD of category {name!r} ({synset}) in index {serving.version}", field
+                )
+            synsets.append(synset)
+        allowed = index.rows_for_synsets(synsets)
+    excluded = serving.index.rows_for_ids(body.exclude) if body.exclude else None
+    return allowed, excluded
+
+
+def _check_limits(body: RetrieveRequest, settings: Settings) -> None:
+    if len(body.objects) > settings.max_objects:
+        raise LimitExceededError(
+            f"objects: {len(body.objects)} objects, more than CADRET_MAX_OBJECTS = {settings.max_objects}",
+            "objects",
+        )
+    if body.top_k > settings.max_top_k:
+        raise LimitExceededError(
+            f"top_k: {body.top_k} is more than CADRET_MAX_TOP_K = {settings.max_top_k}", "top_k"
+        )
+
+
+@router.post(
+    "/retrieve",
+    response_model=RetrieveResponse,
+    summary="retrieve the most similar CADs for each object",
+    responses={
+        413: {"model": ErrorResponse, "description": "body larger than CADRET_MAX_BODY_BYTES"},
+        422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
+        503: {"model": ErrorResponse, "description": "no index loaded yet"},
+    },
+)
+async def retrieve(
+    body: RetrieveRequest, request: Request, settings: SettingsDep, serving: ServingDep
+) -> RetrieveResponse:
+    """Embeds every object and searches the index; all objects are answered by one index version."""
+    _check_limits(body, settings)
+    allowed, excluded = _filters(body, serving)
+    spec = GridSpec(resolution=serving.manifest.resolution, padding=serving.manifest.padding)
+
+    def grids():
+        return [
+            query_grid(obj, spec, settings.max_points, f"objects[{i}]") for i, obj in enumerate(body.objects)
+        ]
+
+    # cropping 100k points costs milliseconds: keep it off the event loop when points come
+    has_points = any(not hasattr(o, "voxels") for o in body.objects)
+    queries = await asyncio.to_thread(grids) if has_points else grids()
+    occ = np.stack([q.occupancy for q in queries])  # (Q, R, R, R)
+    scale = np.stack([q.scale for q in queries]).astype(np.float32)  # (Q, 3)
+    emb = await request.app.state.batcher.embed(serving.encoder, occ, scale)  # (Q, E)
+    scores, rows = serving.index.search(emb, body.top_k, allowed=allowed, excluded=excluded)
+    request.app.state.metrics.objects.inc(len(queries))
+
+    results = []
+    for q, s_row, r_row in zip(queries, scores, rows, strict=True):
+        matches = []
+        for rank, (score, row) in enumerate(zip(s_row, r_row, strict=True), start=1):
+            if row < 0:
+                break
+            rec = serving.index.records[int(row)]
+            matches.append(
+                Match(
+                    cad_id=rec.cad_id,
+                    synset=rec.synset,
+                    category=rec.category,
+                    score=float(score),
+                    rank=rank,
+                    transform=placement(rec.center, rec.extents, q.box).tolist(),
+                )
+            )
+        results.append(ObjectResult(matches=matches))
+    return RetrieveResponse(index_version=serving.version, results=results)

@@ -1,0 +1,236 @@
+"""Pydantic models of the HTTP API (the only place pydantic models are used).
+
+Static bounds are declared with ``Field(...)``; the configurable limits (``CADRET_MAX_OBJECTS``,
+``CADRET_MAX_POINTS``, ``CADRET_MAX_TOP_K``) are checked by the routes against the settings and
+answered with the same 422 error shape, naming the field.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Quat = Annotated[list[float], Field(min_length=4, max_length=4)]
+Mat4 = list[list[float]]
+
+# hard ceilings (the settings' limits are at most these)
+HARD_MAX_OBJECTS = 4096
+HARD_MAX_TOP_K = 10_000
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _key_discriminator(*keys: str):
+    """Returns a discriminator choosing the union member by which key the object carries."""
+
+    def pick(value) -> str | None:
+        for key in keys:
+            if (isinstance(value, dict) and key in value) or hasattr(value, key):
+                return key
+        return None
+
+    return Discriminator(
+        pick,
+        custom_error_type="missing_kind",
+        custom_error_message=f"must be an object with one of the keys {list(keys)}",
+    )
+
+
+def _points_discriminator(value) -> str | None:
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, dict | Base64Points):
+        return "base64"
+    return None
+
+
+# ------------------------------------------------------------------ voxels
+class DenseVoxels(_Strict):
+    """A dense grid: nested lists [x][y][z] of 0/1 (or booleans), R x R x R."""
+
+    dense: list[list[list[int]]] = Field(description="occupancy indexed [x][y][z], values 0 or 1")
+
+
+class SparseVoxels(_Strict):
+    """The occupied voxels as integer [i, j, k] triples (x, y, z), each in [0, R)."""
+
+    indices: list[Annotated[list[int], Field(min_length=3, max_length=3)]]
+
+
+class PackedVoxels(_Strict):
+    """Base64 of ``np.packbits`` of the C-order [x, y, z] bool grid (R^3 / 8 bytes)."""
+
+    packed: str
+
+
+class VoxelObject(_Strict):
+    """A query given as a voxel grid in its box frame (the project's normalisation).
+
+    Without ``box`` the match transforms place the CAD in the grid's own frame: the box
+    centred at the origin with extents ``scale`` (unit diagonal) and no rotation.
+    """
+
+    voxels: Annotated[
+        Annotated[DenseVoxels, Tag("dense")]
+        | Annotated[SparseVoxels, Tag("indices")]
+        | Annotated[PackedVoxels, Tag("packed")],
+        _key_discriminator("dense", "indices", "packed"),
+    ]
+    resolution: int = Field(32, description="grid side R; must equal the index's resolution")
+    scale: Vec3 | None = Field(
+        None,
+        description="box proportions extents / ||extents|| (normalised here); "
+        "may be omitted when `box` is given",
+    )
+    box: Box | None = Field(None, description="optional box the transforms place the CAD into")
+
+
+# ------------------------------------------------------------------ boxes
+class QuaternionRotation(_Strict):
+    quaternion: Quat = Field(description="unit quaternion [w, x, y, z] (normalised here)")
+
+
+class MatrixRotation(_Strict):
+    matrix: Annotated[list[Vec3], Field(min_length=3, max_length=3)] = Field(
+        description="3x3 rotation, columns = box axes in world coordinates"
+    )
+
+
+class YawRotation(_Strict):
+    yaw: float = Field(description="radians, right-handed about the world up axis")
+    up: Literal["y", "z"] = Field("y", description="world up axis (box +Y maps onto it)")
+
+
+class Box(_Strict):
+    """An oriented box in world coordinates: centre, full extents and rotation."""
+
+    center: Vec3
+    extents: Vec3 = Field(description="full extents (not half), all > 0")
+    rotation: Annotated[
+        Annotated[QuaternionRotation, Tag("quaternion")]
+        | Annotated[MatrixRotation, Tag("matrix")]
+        | Annotated[YawRotation, Tag("yaw")],
+        _key_discriminator("quaternion", "matrix", "yaw"),
+    ] = Field(
+        default_factory=lambda: QuaternionRotation(quaternion=[1.0, 0.0, 0.0, 0.0])
+    )
+
+
+class Base64Points(_Strict):
+    """Points as base64 of little-endian float32 x, y, z triples (12 bytes per point)."""
+
+    base64: str
+
+
+class PointsObject(_Strict):
+    """A query given as world points (e.g. scan vertices) and the object's oriented box.
+
+    The service crops the points to the box (+2 voxels of padding) and voxelises them with
+    the same code as training.
+    """
+
+    points: Annotated[
+        Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")],
+        Discriminator(
+            _points_discriminator,
+            custom_error_type="points_kind",
+            custom_error_message="must be a list of [x, y, z] or {'base64': ...}",
+        ),
+    ] = Field(description="world points: [[x, y, z], ...] or {'base64': float32 LE xyz}")
+    box: Box
+
+
+VoxelObject.model_rebuild()
+
+
+# ------------------------------------------------------------------ request
+class RetrieveRequest(_Strict):
+    """A batch of scanned objects to match against the CAD index."""
+
+    objects: list[
+        Annotated[
+            Annotated[VoxelObject, Tag("voxels")] | Annotated[PointsObject, Tag("points")],
+            _key_discriminator("voxels", "points"),
+        ]
+    ] = Field(
+        min_length=1,
+        max_length=HARD_MAX_OBJECTS,
+        description="objects to retrieve CADs for (at most CADRET_MAX_OBJECTS, default 64)",
+    )
+    top_k: int = Field(5, ge=1, le=HARD_MAX_TOP_K, description="matches per object (<= CADRET_MAX_TOP_K)")
+    categories: list[str] | None = Field(
+        None, description="restrict matches to these categories (synset ids or names)"
+    )
+    exclude: list[str] | None = Field(
+        None, description="CAD ids '<synset>/<model_id>' never to return (unknown ids are ignored)"
+    )
+
+
+# ------------------------------------------------------------------ response
+class Match(BaseModel):
+    cad_id: str = Field(description="'<synset>/<model_id>'")
+    synset: str
+    category: str
+    score: float = Field(description="cosine similarity of the embeddings, in [-1, 1]; higher is better")
+    rank: int = Field(description="1-based rank")
+    transform: Mat4 = Field(
+        description="4x4 row-major matrix taking normalised CAD coordinates into the query's "
+        "box (world) frame; for voxel queries without a box, into the grid's own frame"
+    )
+
+
+class ObjectResult(BaseModel):
+    matches: list[Match]
+
+
+class RetrieveResponse(BaseModel):
+    index_version: str = Field(description="the index version that answered every object")
+    results: list[ObjectResult]
+
+
+class IndexInfo(BaseModel):
+    version: str
+    count: int
+    dimension: int
+    index_type: str
+    categories: dict[str, dict] = Field(description="synset -> {name, count}")
+    checkpoint: dict = Field(description="path, content hash and whether it is trained")
+    catalog: dict = Field(description="root and content hash of the CAD catalog")
+    build_time: str
+    build_seconds: float
+    resolution: int
+    padding: int
+    skipped: list[dict]
+
+
+class RebuildRequest(_Strict):
+    cad_root: str | None = Field(None, description="new CAD folder, under CADRET_ALLOWED_ROOTS")
+    checkpoint: str | None = Field(None, description="new checkpoint folder, under CADRET_ALLOWED_ROOTS")
+    index_type: Literal["flat", "hnsw", "ivf"] | None = None
+
+
+class JobInfo(BaseModel):
+    id: str
+    status: Literal["queued", "running", "succeeded", "failed"]
+    stage: str
+    done: int
+    total: int
+    error: str | None = None
+    version: str | None = Field(None, description="the new index version once swapped in")
+    created: str
+    finished: str | None = None
+
+
+class ErrorBody(BaseModel):
+    status: int
+    code: str
+    message: str
+    field: str | None = Field(None, description="the request field at fault, e.g. 'objects[0].box.extents'")
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorBody

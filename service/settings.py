@@ -1,0 +1,113 @@
+"""Service configuration from the environment (prefix ``CADRET_``), read by pydantic-settings.
+
+Every setting has a default that works out of the box: the embedded default database
+(``CAD_ROOT`` unset: the synthetic 3,049-model database generated into ``CACHE_DIR`` on first
+start) and the shipped checkpoint ``checkpoints/default`` (when it is absent, a seeded,
+freshly initialised encoder is written into the cache and the service says it is untrained).
+Settings reach the routes through the ``SettingsDep`` dependency, never an import-time
+singleton, so tests build apps with their own settings.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Literal
+
+from fastapi import Depends, Request
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "default"
+
+
+def _default_cache_dir() -> Path:
+    """Returns ``~/.cache/cadret`` when the home folder is writable, else ``./cache``."""
+    home = Path(os.path.expanduser("~"))
+    if home.is_dir() and os.access(home, os.W_OK):
+        return home / ".cache" / "cadret"
+    return Path.cwd() / "cache"
+
+
+def _default_torch_threads() -> int:
+    # leave a core for the event loop and FAISS on small machines
+    return max(1, min(4, (os.cpu_count() or 1)))
+
+
+class Settings(BaseSettings):
+    """All service settings; environment variable = ``CADRET_`` + the upper-case field name."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="CADRET_", extra="ignore", frozen=True, populate_by_name=True
+    )
+
+    cad_root: Path | None = Field(
+        None, description="CAD folder (ShapeNet v1/v2 layout); unset: the embedded default database"
+    )
+    checkpoint: Path = Field(DEFAULT_CHECKPOINT, description="encoder checkpoint folder")
+    cache_dir: Path = Field(default_factory=_default_cache_dir, description="voxel/embedding caches, index")
+    index_dir_override: Path | None = Field(
+        None,
+        validation_alias="CADRET_INDEX_DIR",
+        description="index store folder (e.g. one written by `cadret index build --out`); "
+        "default CACHE_DIR/index",
+    )
+    admin_token: SecretStr | None = Field(
+        None, description="bearer token of the admin endpoints; unset: admin endpoints disabled"
+    )
+    allowed_roots: Annotated[list[Path], NoDecode] = Field(
+        default_factory=list,
+        description="folders under which an admin rebuild may read CADs and checkpoints "
+        "(os.pathsep- or comma-separated, or a JSON list)",
+    )
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    index_type: Literal["flat", "hnsw", "ivf"] = "flat"
+    torch_threads: int = Field(default_factory=_default_torch_threads, ge=1)
+    faiss_threads: int = Field(1, ge=1)
+    max_batch: int = Field(64, ge=1, description="most objects in one encoder call")
+    max_wait_ms: float = Field(2.0, ge=0.0, description="longest wait to fill an encoder batch")
+    max_body_bytes: int = Field(32 * 1024 * 1024, ge=1024)
+    max_objects: int = Field(64, ge=1, le=4096)
+    max_points: int = Field(1_000_000, ge=1)
+    max_top_k: int = Field(100, ge=1, le=10_000)
+    default_db_count: int = Field(3049, ge=1, description="size of the embedded default database")
+    default_db_seed: int = Field(0, description="seed of the embedded default database")
+    default_checkpoint_seed: int = Field(0, description="seed of the untrained fallback encoder")
+    validate_probes: int = Field(64, ge=1, description="CADs probed when validating a rebuild")
+    embed_batch: int = Field(64, ge=1, description="batch size when embedding the database")
+    log_level: str = "info"
+
+    @field_validator("allowed_roots", mode="before")
+    @classmethod
+    def _split_roots(cls, value):
+        if isinstance(value, str):
+            text = value.strip()
+            if not text:
+                return []
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            parts = [p for chunk in text.split(",") for p in chunk.split(os.pathsep)]
+            return [p.strip() for p in parts if p.strip()]
+        return value
+
+    @property
+    def index_dir(self) -> Path:
+        """Returns the folder of the persisted index store."""
+        return self.index_dir_override or self.cache_dir / "index"
+
+    @property
+    def default_db_dir(self) -> Path:
+        """Returns the folder of the embedded default database."""
+        return self.cache_dir / f"default-db-{self.default_db_count}-seed{self.default_db_seed}"
+
+
+def get_settings(request: Request) -> Settings:
+    """Returns the settings of the app serving ``request`` (FastAPI dependency)."""
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -1,0 +1,116 @@
+"""CadIndex: FAISS-like search, filters and exclusions, exact under very selective filters."""
+
+import numpy as np
+import pytest
+
+from index.faiss_index import INDEX_TYPES, CadIndex, CadRecord
+
+
+def _records(n: int, synsets=("03001627", "04379243", "02871439")) -> list[CadRecord]:
+    return [
+        CadRecord(f"{synsets[i % len(synsets)]}/m{i:05d}", synsets[i % len(synsets)], f"m{i:05d}",
+                  "x", f"{i}.obj", (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+        for i in range(n)
+    ]
+
+
+def _data(n: int, dim: int = 16, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, dim)).astype(np.float32)
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def _naive(emb, q, k, mask):
+    sims = q @ emb.T
+    sims[:, ~mask] = -np.inf
+    order = np.argsort(-sims, axis=1, kind="stable")[:, :k]
+    return order
+
+
+@pytest.mark.parametrize("index_type", INDEX_TYPES)
+def test_self_first_and_cosine(index_type):
+    emb = _data(600)
+    idx = CadIndex(emb, _records(600), index_type)
+    scores, rows = idx.search(emb[:50], 5)
+    assert scores.shape == rows.shape == (50, 5)
+    assert np.array_equal(rows[:, 0], np.arange(50))
+    assert np.allclose(scores[:, 0], 1.0, atol=1e-5)
+    assert np.all(np.diff(scores, axis=1) <= 1e-6)
+
+
+_BUILT: dict = {}
+
+
+def _built(n: int, index_type: str, seed: int) -> CadIndex:
+    """Builds each large index once per session (HNSW construction is the slow part)."""
+    key = (n, index_type, seed)
+    if key not in _BUILT:
+        _BUILT[key] = CadIndex(_data(n, seed=seed), _records(n), index_type)
+    return _BUILT[key]
+
+
+@pytest.mark.parametrize("index_type", INDEX_TYPES)
+@pytest.mark.parametrize("n", [300, 9_000])  # 9,000: > 4,096 rows kept, the FAISS selector path
+def test_filters_match_naive(index_type, n):
+    idx = _built(n, index_type, 1)
+    q = _data(7, seed=2)
+    allowed = idx.rows_for_synsets(["03001627", "04379243"])  # 2/3 kept: FAISS selector path at 20k
+    excluded = np.arange(0, n, 5)
+    mask = np.zeros(n, bool)
+    mask[allowed] = True
+    mask[excluded] = False
+    _, rows = idx.search(q, 10, allowed=allowed, excluded=excluded)
+    assert mask[rows].all()
+    if index_type == "flat":
+        assert np.array_equal(rows, _naive(idx.embeddings, q, 10, mask))
+    else:  # approximate: still mostly the same set
+        ref = _naive(idx.embeddings, q, 10, mask)
+        overlap = np.mean([len(set(a) & set(b)) / 10 for a, b in zip(rows, ref, strict=True)])
+        assert overlap >= 0.7
+
+
+@pytest.mark.parametrize("index_type", INDEX_TYPES)
+def test_very_selective_filter_is_exact_and_padded(index_type):
+    idx = _built(9_000, index_type, 1)
+    q = _data(3, seed=4)
+    allowed = np.array([17, 4242, 8_999])
+    scores, rows = idx.search(q, 5, allowed=allowed)
+    assert set(rows[:, :3].ravel()) <= set(allowed.tolist())
+    assert np.all(rows[:, 3:] == -1) and np.all(np.isneginf(scores[:, 3:]))
+    expected = _naive(idx.embeddings, q, 3, np.isin(np.arange(9_000), allowed))
+    assert np.array_equal(rows[:, :3], expected)
+
+
+def test_everything_excluded_gives_no_rows():
+    emb = _data(10)
+    idx = CadIndex(emb, _records(10))
+    scores, rows = idx.search(emb[:2], 3, excluded=np.arange(10))
+    assert np.all(rows == -1) and np.all(np.isneginf(scores))
+
+
+def test_id_map_and_bad_input():
+    emb = _data(9)
+    recs = _records(9)
+    idx = CadIndex(emb, recs)
+    assert idx.row_of(recs[4].cad_id) == 4
+    assert list(idx.rows_for_ids([recs[2].cad_id, "nope/x"])) == [2]
+    assert idx.categories() == {"02871439": 3, "03001627": 3, "04379243": 3}
+    with pytest.raises(ValueError, match="k"):
+        idx.search(emb[:1], 0)
+    with pytest.raises(ValueError, match="queries"):
+        idx.search(np.full((1, 16), np.nan, np.float32), 1)
+    with pytest.raises(ValueError, match="columns"):
+        idx.search(np.ones((1, 8), np.float32), 1)
+    with pytest.raises(ValueError, match="twice"):
+        CadIndex(emb[:2], [recs[0], recs[0]])
+    with pytest.raises(ValueError, match="index_type"):
+        CadIndex(emb, recs, "lsh")
+
+
+def test_faiss_bytes_roundtrip():
+    emb = _data(50)
+    idx = CadIndex(emb, _records(50), "hnsw")
+    again = CadIndex(emb, _records(50), "hnsw", faiss_index=CadIndex.faiss_from_bytes(idx.faiss_bytes()))
+    assert np.array_equal(idx.search(emb[:5], 3)[1], again.search(emb[:5], 3)[1])
+    with pytest.raises(ValueError, match="FAISS"):
+        CadIndex.faiss_from_bytes(b"garbage" * 10)

@@ -1,0 +1,91 @@
+"""IndexStore: versioned atomic persistence, checksums, mismatch and corruption detection."""
+
+import json
+
+import numpy as np
+import pytest
+
+from index.faiss_index import CadIndex, CadRecord
+from index.store import FILES, IndexCorruptError, IndexMismatchError, IndexStore
+
+
+def _index(n=20, seed=0, index_type="flat"):
+    rng = np.random.default_rng(seed)
+    emb = rng.normal(size=(n, 8)).astype(np.float32)
+    recs = [CadRecord(f"s/m{i}", "s", f"m{i}", "chair", f"s/m{i}/model.obj", (0.1, 0.2, 0.3), (1.0, 0.5, 0.25))
+            for i in range(n)]
+    return CadIndex(emb, recs, index_type)
+
+
+def _save(store, idx, cat="cat", ck="ck"):
+    return store.save(idx, checkpoint_hash=ck, checkpoint_trained=False, catalog_hash=cat,
+                      catalog_root="/x", resolution=32, padding=2)
+
+
+def test_roundtrip(tmp_path):
+    store = IndexStore(tmp_path)
+    idx = _index(index_type="ivf")
+    saved = _save(store, idx)
+    assert store.current_version() == saved.manifest.version
+    loaded = store.load(expected_checkpoint_hash="ck", expected_catalog_hash="cat")
+    assert loaded.index.ids == idx.ids
+    assert loaded.index.records[3] == idx.records[3]
+    assert loaded.manifest.count == 20 and loaded.manifest.dimension == 8
+    assert loaded.manifest.index_type == "ivf"
+    q = idx.embeddings[:4]
+    assert np.array_equal(loaded.index.search(q, 3)[1], idx.search(q, 3)[1])
+    assert set(loaded.manifest.files) == set(FILES)
+
+
+def test_mismatch_names_field(tmp_path):
+    store = IndexStore(tmp_path)
+    _save(store, _index())
+    with pytest.raises(IndexMismatchError) as err:
+        store.load(expected_checkpoint_hash="other")
+    assert err.value.field == "checkpoint_hash"
+    with pytest.raises(IndexMismatchError, match="catalog_hash"):
+        store.load(expected_catalog_hash="other")
+    with pytest.raises(IndexMismatchError, match="index_type"):
+        store.load(expected_index_type="hnsw")
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_flipped_bytes_detected_naming_file(tmp_path, name):
+    store = IndexStore(tmp_path)
+    saved = _save(store, _index())
+    path = saved.path / name
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(IndexCorruptError) as err:
+        store.load()
+    assert err.value.path == str(path)
+
+
+def test_missing_and_unparsable_files(tmp_path):
+    store = IndexStore(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        store.load()
+    saved = _save(store, _index())
+    (saved.path / "index.faiss").unlink()
+    with pytest.raises(IndexCorruptError, match="index.faiss"):
+        store.load()
+    saved = _save(store, _index())
+    (saved.path / "manifest.json").write_text("{not json")
+    with pytest.raises(IndexCorruptError, match="manifest.json"):
+        store.load()
+
+
+def test_versions_pruned_and_current_swapped(tmp_path):
+    store = IndexStore(tmp_path, keep=2)
+    versions = [_save(store, _index(seed=s)).manifest.version for s in range(4)]
+    assert store.current_version() == versions[-1]
+    assert store.list_versions() == versions[-2:]
+    assert not list((tmp_path / "versions").glob(".tmp-*"))
+    kept = store.save(_index(seed=9), checkpoint_hash="ck", checkpoint_trained=True, catalog_hash="cat",
+                      catalog_root="/x", resolution=32, padding=2, make_current=False)
+    assert store.current_version() == versions[-1]
+    store.set_current(kept.manifest.version)
+    assert store.load().manifest.checkpoint_trained is True
+    manifest = json.loads((kept.path / "manifest.json").read_text())
+    assert manifest["files"]["index.faiss"]["sha256"]

@@ -1,0 +1,126 @@
+"""Startup: warm restart re-embeds nothing, damaged index rebuilt (never loaded), readiness."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+
+def _files(root):
+    return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p.suffix in (".npz", ".npy")}
+
+
+def test_warm_restart_reembeds_nothing(make_client, cache_dir):
+    before = _files(cache_dir / "embeddings") | _files(cache_dir / "voxels")
+    version = (cache_dir / "index" / "CURRENT").read_text().strip()
+    client = make_client()
+    app = client.app
+    assert app.state.startup.built is False  # loaded from disk
+    assert app.state.batcher.calls == 0  # the encoder never ran
+    assert client.get("/index").json()["version"] == version
+    after = _files(cache_dir / "embeddings") | _files(cache_dir / "voxels")
+    assert after == before  # no cache entry written or rewritten
+
+
+def test_cold_start_builds_then_warm(make_client, make_settings, tmp_path):
+    cold = tmp_path / "cold"
+    client = make_client(cache_dir=cold)
+    assert client.app.state.startup.built is True
+    version = client.get("/health/ready").json()["index_version"]
+    again = make_client(cache_dir=cold)
+    assert again.app.state.startup.built is False
+    assert again.get("/health/ready").json()["index_version"] == version
+
+
+def test_damaged_index_is_rebuilt_not_loaded(make_client, cache_dir, caplog):
+    store = cache_dir / "index"
+    version = (store / "CURRENT").read_text().strip()
+    target = store / "versions" / version / "index.faiss"
+    data = bytearray(target.read_bytes())
+    for i in range(100, 110):
+        data[i] ^= 0x5A
+    target.write_bytes(bytes(data))
+    with caplog.at_level("WARNING", logger="cadret.index"):
+        client = make_client()
+    assert client.app.state.startup.built is True
+    served = client.get("/index").json()["version"]
+    assert served != version
+    assert (store / "CURRENT").read_text().strip() == served
+    assert any("damaged" in r.getMessage() and "index.faiss" in r.getMessage() for r in caplog.records)
+
+
+def test_startup_failure_keeps_not_ready(make_client, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    client = make_client(cad_root=empty, ready=False)
+    client.app.state.startup.finished.wait(60)
+    assert client.get("/health/live").status_code == 200
+    ready = client.get("/health/ready")
+    assert ready.status_code == 503
+    assert "holds no CAD" in ready.json()["error"]["message"]
+    response = client.post("/retrieve", json={"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "scale": [1, 1, 1]}]})
+    assert response.status_code == 503
+
+
+def test_index_info_cads_and_metrics(client, db_ids, cad_db):
+    info = client.get("/index").json()
+    assert info["count"] == len(db_ids) and info["dimension"] == 128 and info["index_type"] == "flat"
+    assert info["checkpoint"]["trained"] is False
+    assert sum(c["count"] for c in info["categories"].values()) == len(db_ids)
+    synset, model_id = db_ids[3].split("/")
+    meta = client.get(f"/cads/{synset}/{model_id}").json()
+    assert meta["cad_id"] == db_ids[3] and len(meta["extents"]) == 3
+    mesh = client.get(meta["mesh"])
+    assert mesh.status_code == 200
+    assert mesh.content == (cad_db / synset / model_id / "models" / "model_normalized.obj").read_bytes()
+    client.post("/retrieve", json={"objects": [{"voxels": {"indices": [[5, 5, 5]]}, "scale": [1, 1, 1]}]})
+    text = client.get("/metrics").text
+    assert 'cadret_http_requests_total{method="POST",route="/retrieve",status="200"}' in text
+    assert 'route="/cads/{synset}/{model_id}"' in text
+    assert "cadret_encoder_batch_size_count" in text
+    assert f"cadret_index_size {float(len(db_ids))}" in text
+    assert f'version="{info["version"]}"' in text
+
+
+def test_threads_pinned(make_client):
+    import faiss
+    import torch
+
+    client = make_client(torch_threads=1, faiss_threads=2)
+    encoder_thread = client.app.state.batcher._executor
+    assert encoder_thread.submit(torch.get_num_threads).result() == 1
+    assert client.portal.call(lambda: faiss.omp_get_max_threads()) == 2  # the event loop thread
+    client = make_client(torch_threads=2, faiss_threads=1)
+    assert client.app.state.batcher._executor.submit(torch.get_num_threads).result() == 2
+    assert client.portal.call(lambda: faiss.omp_get_max_threads()) == 1
+
+
+def test_concurrent_requests_are_batched(make_settings, cad_db, db_ids, helpers):
+    import asyncio
+
+    import httpx
+
+    from service.app import create_app
+
+    app = create_app(make_settings(max_wait_ms=50.0, max_batch=64))
+    objects = []
+    for cad_id in db_ids[:16]:
+        vox = helpers.cad_voxels(cad_db, cad_id)
+        objects.append(helpers.packed_object(vox.occupancy, vox.scale))
+
+    async def run():
+        async with app.router.lifespan_context(app):
+            await asyncio.to_thread(app.state.startup.finished.wait, 60)
+            transport = httpx.ASGITransport(app=app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://t") as http:
+                responses = await asyncio.gather(
+                    *[http.post("/retrieve", json={"objects": [o], "top_k": 1}) for o in objects]
+                )
+            return responses, app.state.batcher.calls
+
+    responses, calls = asyncio.run(run())
+    assert all(r.status_code == 200 for r in responses)
+    assert [r.json()["results"][0]["matches"][0]["cad_id"] for r in responses] == db_ids[:16]
+    assert calls < 16  # 16 concurrent requests shared encoder calls
+    assert os.cpu_count() and np.isfinite(calls)
