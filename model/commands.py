@@ -1,0 +1,184 @@
+"""`cadret proxy` and `cadret train` (light module: heavy imports happen inside the commands)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+from pathlib import Path
+
+
+def _add_data_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cads", required=True, type=Path, help="CAD database folder (ShapeNet layout)")
+    p.add_argument("--scans", required=True, type=Path, help="scan folder (crops/, evaluation.json)")
+    p.add_argument("--voxel-cache", type=Path, default=None,
+                   help="CAD voxel cache folder (default $CADRET_CACHE_DIR/voxels or ~/.cache/cadret/voxels)")
+    p.add_argument("--descriptor", choices=("pooled", "vgg", "none"), default="pooled",
+                   help="F_percep image descriptor (default pooled, measured: docs/PROXY.md)")
+    p.add_argument("--vgg-weights", default=None,
+                   help="torchvision-format VGG-19 state dict file (implies --descriptor vgg)")
+    p.add_argument("--scale-tau", type=float, default=None,
+                   help="multiply F_geo by exp(-|scale_scan - scale_cad|^2 / tau^2) (default off)")
+    p.add_argument("--threads", type=int, default=2, help="torch / BLAS threads (default 2)")
+
+
+def register(subparsers) -> None:
+    """Adds `proxy` and `train` to the `cadret` sub-commands."""
+    p = subparsers.add_parser("proxy", help="precompute the proxy similarity P of scans x CADs",
+                              description="Renders, describes and compares every scan crop of the "
+                              "given splits with every CAD; caches features and P on disk.")
+    _add_data_args(p)
+    p.add_argument("--out", type=Path, default=None, help="cache folder (default <scans>/proxy)")
+    p.add_argument("--splits", nargs="+", default=["train", "val"], help="crop splits (default train val)")
+    p.set_defaults(func=run_proxy)
+
+    t = subparsers.add_parser("train", help="train the encoder with weak supervision",
+                              description="Weakly-supervised training (METHOD.md 5.1); writes a "
+                              "checkpoint folder with config, weights, record.json and curves.png.")
+    _add_data_args(t)
+    t.add_argument("--out", required=True, type=Path, help="checkpoint folder")
+    t.add_argument("--proxy-cache", type=Path, default=None, help="proxy cache (default <scans>/proxy)")
+    t.add_argument("--arch", choices=("fast", "paper"), default="fast", help="encoder architecture")
+    t.add_argument("--epochs", type=int, default=10)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--k", type=int, default=5)
+    t.add_argument("--sigma", type=float, default=0.05)
+    t.add_argument("--num-samples", type=int, default=1000)
+    t.add_argument("--lr", type=float, default=3e-4)
+    t.add_argument("--max-shift", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    t.add_argument("--val-every", type=int, default=1, help="validate every N epochs")
+    t.add_argument("--objective", default="topk",
+                   help="topk (default), topk1, topk-geometric, topk-perceptual, triplet, mse")
+    t.set_defaults(func=run_train)
+
+
+def _proxy_config(args):
+    from model.proxy import PerceptualConfig, ProxyConfig
+
+    descriptor = "vgg" if args.vgg_weights else args.descriptor
+    return ProxyConfig(perceptual=PerceptualConfig(descriptor=descriptor, vgg_weights=args.vgg_weights),
+                       scale_tau=args.scale_tau)
+
+
+def _setup_threads(threads: int) -> None:
+    import torch
+
+    if threads < 1:
+        raise ValueError(f"`--threads` must be >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def run_proxy(args) -> int:
+    """Builds (or finds cached) F_geo / F_percep for each split; prints proxy retrieval on val."""
+    import time
+
+    import numpy as np
+
+    from model.data import load_cad_database, read_ground_truth, read_training_scans
+    from model.proxy import ProxyCache, combine
+    from model.train import retrieval_accuracy
+
+    _setup_threads(args.threads)
+    config = _proxy_config(args)
+    start = time.perf_counter()
+    database = load_cad_database(args.cads, args.voxel_cache, progress=True)
+    cache = ProxyCache(args.out or args.scans / "proxy")
+    rows = database.index_of()
+    for split in args.splits:
+        scans = read_training_scans(args.scans, split)
+        comps = cache.components(scans.proxy_objects(), database.proxy_objects(), config,
+                                 name=f"P-{split}", progress=True)
+        line = f"{split}: {len(scans)} scans x {len(database)} CADs"
+        if split != "train" and (args.scans / "evaluation.json").is_file():
+            truth = read_ground_truth(args.scans)
+            keep = [i for i, k in enumerate(scans.object_key) if truth.get(str(k))]
+            gt = np.full((len(keep), 3), -1, dtype=np.int64)
+            for j, i in enumerate(keep):
+                ids = [rows[c] for c in truth[str(scans.object_key[i])] if c in rows][:3]
+                gt[j, : len(ids)] = ids
+            for source in ("combined", "geometric", "perceptual"):
+                acc = retrieval_accuracy(combine(comps, config, source)[keep], gt)
+                line += f"; proxy {source} top1 {acc['top1']:.3f} top5 {acc['top5']:.3f}"
+        print(line)
+    print(f"proxy: {len(args.splits)} splits, descriptor {config.perceptual.descriptor}, "
+          f"cache {cache.root} (hits {cache.hits}, misses {cache.misses}) in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _command_line(args) -> str:
+    if Path(sys.argv[0]).name == "cadret" and len(sys.argv) > 1 and sys.argv[1] == "train":
+        return shlex.join(["cadret", *sys.argv[1:]])
+    parts = ["cadret", "train"]
+    for key, value in sorted(vars(args).items()):
+        if key in ("func", "command") or value is None:
+            continue
+        parts += [f"--{key.replace('_', '-')}", str(value)]
+    return shlex.join(parts)
+
+
+def run_train(args) -> int:
+    """Trains on the train split (proxy supervision), validates on val, writes the checkpoint."""
+    import time
+
+    from model.checkpoint import save_checkpoint
+    from model.data import load_cad_database, read_training_scans, read_validation
+    from model.encoder import EncoderConfig
+    from model.proxy import ProxyCache, combine
+    from model.train import TrainConfig, plot_curves, train
+
+    _setup_threads(args.threads)
+    start = time.perf_counter()
+    config = TrainConfig(
+        batch_size=args.batch_size, k=args.k, sigma=args.sigma, num_samples=args.num_samples,
+        lr=args.lr, epochs=args.epochs, max_shift=args.max_shift, seed=args.seed,
+        device=args.device, val_every=args.val_every, objective=args.objective, threads=args.threads,
+    )
+    proxy_config = _proxy_config(args)
+    database = load_cad_database(args.cads, args.voxel_cache, progress=True)
+    scans = read_training_scans(args.scans, "train")
+    cache = ProxyCache(args.proxy_cache or args.scans / "proxy")
+    comps = cache.components(scans.proxy_objects(), database.proxy_objects(), proxy_config,
+                             name="P-train", progress=True)
+    proxy = {s: combine(comps, proxy_config, s) for s in ("combined", "geometric", "perceptual")}
+    validation = None
+    if (args.scans / "evaluation.json").is_file() and (args.scans / "crops" / "val.npz").is_file():
+        validation = read_validation(args.scans, database, "val")
+    out = Path(args.out)
+
+    def checkpoint(encoder, metrics) -> None:  # a usable checkpoint after every validation
+        save_checkpoint(out, encoder, {"partial": True, "val": metrics})
+
+    result = train(scans, database, proxy, config, EncoderConfig(args.arch), validation=validation,
+                   on_validation=checkpoint)
+    record = dict(result.record)
+    scans_manifest = _read_json(args.scans / "manifest.json")
+    record.update(
+        command=_command_line(args),
+        data={"scans": str(args.scans), "cads": str(args.cads),
+              "scans_seed": scans_manifest.get("seed"), "preset": scans_manifest.get("preset"),
+              "protocol": scans_manifest.get("protocol"), "scenes": scans_manifest.get("scenes")},
+        proxy={"descriptor": proxy_config.perceptual.descriptor, "weights": [proxy_config.weight_percep,
+               proxy_config.weight_geo], "scale_tau": proxy_config.scale_tau},
+        total_seconds=round(time.perf_counter() - start, 1),
+        history={"val_epoch": result.history["val_epoch"], "top1": result.history["top1"],
+                 "top5": result.history["top5"]},
+    )
+    save_checkpoint(out, result.encoder, record)
+    plot_curves(result.history, out / "curves.png")
+    final = record.get("final_val", {})
+    base = record.get("baselines", {})
+    print(f"train: {record['steps']} steps, {config.epochs} epochs in {record['total_seconds']:.0f} s; "
+          f"val top1 {final.get('top1', float('nan')):.3f} (untrained "
+          f"{base.get('untrained', {}).get('top1', float('nan')):.3f}, random "
+          f"{base.get('random', {}).get('top1', float('nan')):.3f}) -> {out}")
+    return 0

@@ -1,0 +1,232 @@
+"""Training and validation data: scan crops, the CAD database's voxels, validation ground truth.
+
+The weak supervision is enforced here by types. ``TrainingScans`` holds what a scan crop file
+holds (occupancy, observed-space mask, scale, category, object key) and has no field for a
+CAD id or any association; ``model.train.train`` accepts only that exact type. Ground truth
+(``<scans>/evaluation.json``) is read only into ``ValidationSet``, which the training loop
+uses for periodic metrics and never for batches.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_VOXEL_CACHE = Path(os.environ.get("CADRET_CACHE_DIR", Path.home() / ".cache" / "cadret")) / "voxels"
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingScans:
+    """Scan crops for training: no CAD ids, no associations.
+
+    Attributes:
+        occupancy: (N, R, R, R) bool, box frame [x, y, z].
+        mask: (N, R, R, R) bool observed space.
+        scale: (N, 3) float32 unit-norm box proportions.
+        category: (N,) str synset of the box's class (detector/annotation label, not a CAD).
+        object_key: (N,) str ``"<scene>:<index>"``.
+    """
+
+    occupancy: np.ndarray
+    mask: np.ndarray
+    scale: np.ndarray
+    category: np.ndarray
+    object_key: np.ndarray
+
+    def __post_init__(self) -> None:
+        occ = np.asarray(self.occupancy)
+        if occ.ndim != 4 or occ.dtype != np.bool_ or len(set(occ.shape[1:])) != 1:
+            raise ValueError(f"`occupancy` must be bool (N, R, R, R), got {occ.dtype} {occ.shape}")
+        n = occ.shape[0]
+        mask = np.asarray(self.mask)
+        if mask.shape != occ.shape or mask.dtype != np.bool_:
+            raise ValueError(f"`mask` must be bool {occ.shape}, got {mask.dtype} {mask.shape}")
+        scale = np.asarray(self.scale, dtype=np.float32)
+        if scale.shape != (n, 3) or not np.all(np.isfinite(scale)):
+            raise ValueError(f"`scale` must be finite with shape {(n, 3)}, got {scale.shape}")
+        for name in ("category", "object_key"):
+            arr = np.asarray(getattr(self, name)).astype(str)
+            if arr.shape != (n,):
+                raise ValueError(f"`{name}` must have shape ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "occupancy", occ)
+        object.__setattr__(self, "mask", mask)
+        object.__setattr__(self, "scale", scale)
+
+    def __len__(self) -> int:
+        return int(self.occupancy.shape[0])
+
+    @property
+    def resolution(self) -> int:
+        """Grid side R."""
+        return int(self.occupancy.shape[1])
+
+    def subset(self, index: np.ndarray) -> TrainingScans:
+        """Returns the crops at ``index``."""
+        index = np.asarray(index)
+        return TrainingScans(
+            self.occupancy[index], self.mask[index], self.scale[index],
+            self.category[index], self.object_key[index],
+        )
+
+    def proxy_objects(self):
+        """Returns the crops as ``model.proxy.ProxyObjects`` (with their masks)."""
+        from model.proxy.similarity import ProxyObjects
+
+        return ProxyObjects(self.occupancy, self.scale, self.mask)
+
+
+def read_training_scans(scans_dir: Path | str, split: str = "train") -> TrainingScans:
+    """Returns the crops of ``<scans>/crops/<split>.npz`` (read with ``readers.crops.read_crops``)."""
+    from readers.crops import read_crops
+
+    path = Path(scans_dir) / "crops" / f"{split}.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"no crop file {path} (run `cadret synth scans` first)")
+    crops = read_crops(path)
+    return TrainingScans(
+        occupancy=crops.occupancy(), mask=crops.mask(), scale=crops.scale,
+        category=crops.category, object_key=crops.object_key,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class CadDatabase:
+    """Voxels of the CAD database, in catalog order.
+
+    ids: list of ``"<synset>/<model_id>"``; categories: (C,) synsets;
+    occupancy: (C, R, R, R) bool; scale: (C, 3) float32.
+    """
+
+    ids: list[str]
+    categories: np.ndarray
+    occupancy: np.ndarray
+    scale: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def index_of(self) -> dict[str, int]:
+        """Returns the map CAD id -> row."""
+        return {cad_id: i for i, cad_id in enumerate(self.ids)}
+
+    def proxy_objects(self):
+        """Returns the CADs as ``model.proxy.ProxyObjects`` (no mask)."""
+        from model.proxy.similarity import ProxyObjects
+
+        return ProxyObjects(self.occupancy, self.scale)
+
+
+def load_cad_database(
+    cads_dir: Path | str,
+    cache_dir: Path | str | None = None,
+    resolution: int = 32,
+    padding: int = 2,
+    progress: bool = False,
+) -> CadDatabase:
+    """Returns the voxels of every CAD of a ShapeNet-layout folder.
+
+    Voxels come from ``index.voxel_cache`` (content-keyed by mesh sha256 and grid spec, the
+    same cache the index builder fills), voxelising with ``geometry.voxelize_mesh`` on a miss.
+    """
+    from geometry import GridSpec
+    from index.hashing import FileHasher
+    from index.voxel_cache import VoxelCache, voxel_key
+    from readers.shapenet import read_catalog
+
+    entries = read_catalog(cads_dir)
+    if not entries:
+        raise ValueError(f"`cads` folder {cads_dir} holds no CAD models")
+    spec = GridSpec(resolution, padding)
+    root = Path(cache_dir) if cache_dir is not None else DEFAULT_VOXEL_CACHE
+    cache = VoxelCache(root)
+    hasher = FileHasher(root / "hashes.json")
+    occ = np.zeros((len(entries), resolution, resolution, resolution), dtype=bool)
+    scale = np.zeros((len(entries), 3), dtype=np.float32)
+    items = entries
+    if progress:
+        from tqdm import tqdm
+
+        items = tqdm(entries, desc="CAD voxels", unit="cad")
+    for i, entry in enumerate(items):
+        key = voxel_key(hasher.hash(entry.mesh_path), spec)
+        vox = cache.get_or_compute(key, entry.mesh_path, spec)
+        occ[i] = vox.occupancy
+        scale[i] = vox.scale
+    if hasattr(hasher, "save"):
+        hasher.save()
+    return CadDatabase(
+        ids=[e.cad_id for e in entries],
+        categories=np.array([e.synset for e in entries]),
+        occupancy=occ,
+        scale=scale,
+    )
+
+
+def _ranked_ids(value) -> list[str]:
+    """Returns the ranked CAD ids of one evaluation.json entry (list of ids / dicts / pairs)."""
+    if isinstance(value, dict):
+        for name in ("cads", "ground_truth", "gt", "matches", "ranked"):
+            if name in value:
+                return _ranked_ids(value[name])
+        raise ValueError(f"evaluation entry has no ranked CAD list: keys {sorted(value)}")
+    out = []
+    for item in value:
+        if isinstance(item, str):
+            out.append(item)
+        elif isinstance(item, dict):
+            out.append(str(item.get("cad_id") or item["id"]))
+        else:
+            out.append(str(item[0]))
+    return out
+
+
+def read_ground_truth(scans_dir: Path | str) -> dict[str, list[str]]:
+    """Returns ``{object_key: [ranked CAD ids]}`` from ``<scans>/evaluation.json`` (validation only)."""
+    path = Path(scans_dir) / "evaluation.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise FileNotFoundError(f"no ground truth {path}") from exc
+    if isinstance(data, dict) and "objects" in data:
+        data = data["objects"]
+    if isinstance(data, list):
+        return {str(o["object_key"]): _ranked_ids(o) for o in data}
+    return {str(k): _ranked_ids(v) for k, v in data.items()}
+
+
+@dataclass(frozen=True, eq=False)
+class ValidationSet:
+    """Validation crops with their ground-truth CAD rows (up to 3, ranked); never used for batches.
+
+    scans: the crops; gt: (N, G) int64 rows into the CAD database, -1 padded.
+    """
+
+    scans: TrainingScans
+    gt: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+
+def read_validation(scans_dir: Path | str, database: CadDatabase, split: str = "val") -> ValidationSet:
+    """Returns the ``split`` crops that have ground truth in the database, with their GT rows."""
+    scans = read_training_scans(scans_dir, split)
+    truth = read_ground_truth(scans_dir)
+    rows = database.index_of()
+    keep, gts = [], []
+    for i, key in enumerate(scans.object_key):
+        ids = [rows[c] for c in truth.get(str(key), []) if c in rows]
+        if ids:
+            keep.append(i)
+            gts.append(ids[:3])
+    if not keep:
+        raise ValueError(f"no `{split}` crop of {scans_dir} has ground truth in the CAD database")
+    gt = np.full((len(keep), 3), -1, dtype=np.int64)
+    for j, ids in enumerate(gts):
+        gt[j, : len(ids)] = ids
+    return ValidationSet(scans.subset(np.array(keep)), gt)

@@ -1,0 +1,220 @@
+"""Weakly-supervised training: type-enforced data path, objectives, metrics, a tiny real run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from model.data import TrainingScans, load_cad_database, read_training_scans, read_validation
+from model.encoder import Encoder, EncoderConfig
+from model.objectives import (
+    OBJECTIVES,
+    Batch,
+    EmbeddingMSEObjective,
+    Objective,
+    TopKObjective,
+    TripletObjective,
+    make_objective,
+)
+from model.proxy import ProxyCache, ProxyConfig, combine
+from model.train import (
+    TrainConfig,
+    random_baseline,
+    retrieval_accuracy,
+    shift_grids,
+    train,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A real tiny benchmark: 60 procedural CADs, 6 tiny-preset scenes, their proxy."""
+    from cadret.cli import main
+
+    root = tmp_path_factory.mktemp("tiny")
+    assert main(["synth", "cads", "--out", str(root / "cads"), "--count", "60", "--seed", "0"]) == 0
+    assert main(["synth", "scans", "--cads", str(root / "cads"), "--out", str(root / "scans"),
+                 "--preset", "tiny", "--seed", "0", "--scenes", "6"]) == 0
+    db = load_cad_database(root / "cads", cache_dir=root / "vox")
+    scans = read_training_scans(root / "scans", "train")
+    comps = ProxyCache(root / "proxy").components(scans.proxy_objects(), db.proxy_objects(), ProxyConfig())
+    proxy = {s: combine(comps, ProxyConfig(), s) for s in ("combined", "geometric", "perceptual")}
+    return root, db, scans, proxy
+
+
+def _fixed_loss(encoder, scans, db, proxy, objective, batch=8):
+    """Mean objective over fixed batches of the training set, fixed noise.
+
+    Batch statistics (train-mode BatchNorm) as during training, so the untrained network's
+    initial running statistics do not distort the comparison.
+    """
+    positives = proxy[objective.source].argmax(axis=1)
+    gen = torch.Generator().manual_seed(123)
+    encoder.train()
+    losses = []
+    with torch.no_grad():
+        for start in range(0, len(scans) - batch + 1, batch):
+            rows = np.arange(start, start + batch)
+            cads = positives[rows]
+            x = torch.from_numpy(np.concatenate([scans.occupancy[rows], db.occupancy[cads]])).float()
+            s = torch.from_numpy(np.concatenate([scans.scale[rows], db.scale[cads]]))
+            emb = encoder(x, s)
+            p = torch.from_numpy(proxy[objective.source][rows][:, cads])
+            b = Batch(torch.from_numpy(rows), torch.from_numpy(cads), p, gen)
+            losses.append(float(objective.loss(emb[:batch], emb[batch:], b)))
+    return float(np.mean(losses))
+
+
+@pytest.mark.slow
+def test_training_reduces_the_loss_on_cpu(tiny):
+    _, db, scans, proxy = tiny
+    cfg = TrainConfig(batch_size=8, epochs=10, num_samples=200, device="cpu", lr=1e-3, seed=0)
+    objective = TopKObjective(k=3, num_samples=400)
+    torch.manual_seed(cfg.seed)
+    before = _fixed_loss(Encoder(EncoderConfig("fast")), scans, db, proxy, objective)
+    result = train(scans, db, proxy, cfg, objective=objective, progress=False)
+    after = _fixed_loss(result.encoder, scans, db, proxy, objective)
+    assert next(result.encoder.parameters()).device.type == "cpu"
+    assert after < before - 0.01, (before, after)
+    assert result.record["steps"] == cfg.epochs * (len(scans) // cfg.batch_size)
+    assert len(result.history["loss"]) == result.record["steps"]
+    assert all(math.isfinite(v) for v in result.history["loss"])
+
+
+def test_training_is_reproducible(tiny):
+    _, db, scans, proxy = tiny
+    cfg = TrainConfig(batch_size=8, epochs=1, num_samples=100, device="cpu")
+    scans = scans.subset(np.arange(16))
+    proxy = {s: p[:16] for s, p in proxy.items()}
+    a = train(scans, db, proxy, cfg, progress=False).history["loss"]
+    b = train(scans, db, proxy, cfg, progress=False).history["loss"]
+    assert a == b
+
+
+@pytest.mark.slow
+def test_validation_metrics_and_baselines_in_record(tiny):
+    root, db, scans, proxy = tiny
+    val = read_validation(root / "scans", db, "val")
+    cfg = TrainConfig(batch_size=8, epochs=2, num_samples=100, device="cpu", val_every=1)
+    seen = []
+    result = train(scans, db, proxy, cfg, validation=val, progress=False,
+                   on_validation=lambda enc, m: seen.append(m))
+    rec = result.record
+    assert rec["baselines"]["random"]["top1"] == pytest.approx(
+        np.mean((val.gt >= 0).sum(1) / len(db)))
+    assert 0 <= rec["baselines"]["untrained"]["top1"] <= 1
+    assert rec["final_val"] == seen[-1] and len(seen) == 2 == len(result.history["top1"])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _ScansWithTruth(TrainingScans):
+    cad_ids: tuple = ()
+
+
+def test_train_rejects_anything_carrying_ground_truth(tiny):
+    _, db, scans, proxy = tiny
+    cfg = TrainConfig(batch_size=8, epochs=1, num_samples=10, device="cpu")
+    fields = {f.name: getattr(scans, f.name) for f in dataclasses.fields(TrainingScans)}
+    with pytest.raises(TypeError, match="TrainingScans"):
+        train(_ScansWithTruth(**fields, cad_ids=("03001627/x",) * len(scans)), db, proxy, cfg)
+    with pytest.raises(TypeError, match="TrainingScans"):
+        train(fields | {"cad_ids": []}, db, proxy, cfg)
+    smuggled = TrainingScans(**fields)
+    object.__setattr__(smuggled, "ground_truth", {"k": ["03001627/x"]})
+    with pytest.raises(TypeError, match="ground_truth"):
+        train(smuggled, db, proxy, cfg)
+    with pytest.raises(ValueError, match="proxy"):
+        train(scans, db, {"combined": proxy["combined"][:, :5]}, cfg)
+
+
+def test_shift_grids_moves_and_zero_fills():
+    g = torch.zeros(1, 8, 8, 8)
+    g[0, 0, 3, 7] = 1
+    g[0, 4, 4, 4] = 1
+    out = shift_grids(g, (1, -2, 1))
+    # (4, 4, 4) moves to (5, 2, 5); (0, 3, 7) would reach z = 8 and leaves the grid (no wrap)
+    assert out[0, 5, 2, 5].item() == 1 and out.sum().item() == 1
+    np.testing.assert_array_equal(shift_grids(g, (0, 0, 0)).numpy(), g.numpy())
+    back = shift_grids(shift_grids(g, (1, 1, 1)), (-1, -1, -1))
+    assert back[0, 4, 4, 4].item() == 1
+
+
+def test_retrieval_accuracy_matches_naive_and_random_baseline():
+    rng = np.random.default_rng(0)
+    scores = rng.random((40, 30))
+    gt = np.full((40, 3), -1)
+    for q in range(40):
+        g = rng.integers(1, 4)
+        gt[q, :g] = rng.choice(30, g, replace=False)
+    acc = retrieval_accuracy(scores, gt)
+    for k in (1, 5):
+        naive = np.mean([len(set(np.argsort(-scores[q])[:k]) & set(gt[q][gt[q] >= 0])) > 0
+                         for q in range(40)])
+        assert acc[f"top{k}"] == pytest.approx(naive)
+    # the analytic random baseline matches a simulation
+    base = random_baseline(gt, 30)
+    sims = [retrieval_accuracy(rng.random((40, 30)), gt)["top5"] for _ in range(300)]
+    assert base["top5"] == pytest.approx(np.mean(sims), abs=0.02)
+
+
+@pytest.mark.parametrize("name", OBJECTIVES)
+def test_objectives_give_finite_gradients(name):
+    obj = make_objective(name, k=2, num_samples=50)
+    assert isinstance(obj, Objective)
+    torch.manual_seed(0)
+    s = torch.nn.functional.normalize(torch.randn(6, 8, requires_grad=True), dim=1)
+    c = torch.nn.functional.normalize(torch.randn(6, 8), dim=1)
+    p = torch.rand(6, 6)
+    batch = Batch(torch.arange(6), torch.tensor([0, 1, 2, 2, 3, 4]), p, torch.Generator().manual_seed(0))
+    loss = obj.loss(s, c, batch)
+    loss.backward()
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert json.dumps(obj.describe())
+
+
+def test_triplet_and_mse_behave():
+    e = torch.eye(4)
+    batch = Batch(torch.arange(4), torch.arange(4), torch.eye(4), None)
+    assert TripletObjective(margin=0.5).loss(e, e, batch).item() == 0.0  # positives win by 1
+    assert EmbeddingMSEObjective().loss(e, e, batch).item() == pytest.approx(0.0)
+    # a duplicate of the positive is not a negative
+    dup = Batch(torch.arange(4), torch.tensor([0, 0, 2, 3]), torch.eye(4), None)
+    c = e.clone()
+    c[1] = e[0]
+    assert TripletObjective(margin=0.5).loss(e[[0, 0, 2, 3]], c[[0, 1, 2, 3]], dup).item() == 0.0
+    with pytest.raises(ValueError, match="source"):
+        TopKObjective(source="truth")
+
+
+def test_train_config_validates():
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=1)
+    with pytest.raises(ValueError, match="lr"):
+        TrainConfig(lr=float("nan"))
+    with pytest.raises(ValueError, match="k"):
+        TrainConfig(batch_size=4, k=5)
+
+
+@pytest.mark.slow
+def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
+    from cadret.cli import main
+    from model.checkpoint import load_checkpoint
+
+    root, db, _, _ = tiny
+    out = root / "ckpt"
+    rc = main(["train", "--cads", str(root / "cads"), "--scans", str(root / "scans"),
+               "--voxel-cache", str(root / "vox"), "--proxy-cache", str(root / "proxy"),
+               "--out", str(out), "--epochs", "1", "--batch-size", "8", "--num-samples", "50",
+               "--device", "cpu"])
+    assert rc == 0
+    loaded = load_checkpoint(out)
+    rec = loaded.record
+    assert rec["command"].startswith("cadret train") and rec["epochs"] == 1
+    assert rec["data"]["scans_seed"] == 0 and rec["database_cads"] == len(db)
+    assert {"random", "untrained"} <= set(rec["baselines"]) and "top1" in rec["final_val"]
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
