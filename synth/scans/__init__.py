@@ -1,0 +1,8 @@
+"""RGB-D scan simulator: furnished rooms, a noisy depth camera, TSDF fusion, ground truth, crops.
+
+Entry point: `synth.scans.simulate.run_scans` (`cadret synth scans`). Modules: `room` (layout),
+`sensor` (camera, rasteriser, noise, trajectory), `fusion` (TSDF + marching cubes), `sources`
+(fresh procedural objects, altered database models), `annotate` (ground-truth similarity),
+`crops` (occupancy + observed mask), `predicted` (detector-like boxes), `scene` (one scene),
+`simulate` (the driver), `presets`, `output` (file writers), `realism` (statistics, pictures).
+"""

@@ -1,0 +1,42 @@
+"""`cadret synth scans`: the scan simulator's command line (light to import)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Adds the `scans` verb to the `cadret synth` sub-parsers and returns its parser."""
+    p = sub.add_parser(
+        "scans",
+        help="simulate RGB-D scans of furnished rooms (ScanNet/Scan2CAD layout + crops)",
+        description="Simulates furnished rooms scanned by a noisy depth camera, fused by TSDF, "
+                    "with Scan2CAD-format ground truth and per-split object crops.",
+    )
+    p.add_argument("--cads", required=True, help="CAD database folder (ShapeNet v1/v2 layout)")
+    p.add_argument("--out", required=True, help="output folder (must not exist or be empty)")
+    p.add_argument("--scenes", type=int, default=None, help="number of scenes (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--protocol", choices=("seen", "unseen"), default="seen")
+    p.add_argument("--boxes", choices=("gt", "predicted"), default="gt",
+                   help="crop with ground-truth boxes or detector-like perturbed boxes")
+    p.add_argument("--preset", choices=("tiny", "default"), default="default")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.set_defaults(func=_run)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    import sys
+
+    from synth.scans.simulate import run_scans
+
+    manifest = run_scans(args.cads, args.out, scenes=args.scenes, seed=args.seed,
+                         protocol=args.protocol, boxes=args.boxes, preset=args.preset,
+                         workers=args.workers, progress=sys.stderr.isatty())
+    objs = manifest["objects"]
+    t = manifest["_timing_s"]
+    print(f"synth scans: {manifest['scenes']} scenes, objects train/val/test = "
+          f"{objs['train']}/{objs['val']}/{objs['test']} ({manifest['protocol']} protocol, "
+          f"{manifest['boxes']} boxes) in {t['total']:.1f} s -> {args.out}")
+    return 0
