@@ -1,0 +1,95 @@
+"""`cadret synth`: procedural CAD database, contact sheets, scan simulator (light to import).
+
+Sub-commands: `cads` and `preview` live here; `scans` is registered by
+``synth/scans/commands.py`` (``register_scans(sub)``) when that module exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Adds the `synth` verb and its sub-commands to the `cadret` parser."""
+    p = subparsers.add_parser("synth", help="synthetic data: CAD database, previews, scans",
+                              description="Synthetic stand-ins for ShapeNet and ScanNet.")
+    sub = p.add_subparsers(dest="synth_command", metavar="SUBCOMMAND")
+    register_cads(sub)
+    register_preview(sub)
+    register_report(sub)
+    if importlib.util.find_spec("synth.scans.commands") is not None:
+        from synth.scans.commands import register_scans
+
+        register_scans(sub)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def register_cads(sub: argparse._SubParsersAction) -> None:
+    """Adds `cadret synth cads`."""
+    p = sub.add_parser(
+        "cads", help="write a procedural CAD database (ShapeNetCore v2 layout)",
+        description="Writes N procedural furniture models in the ShapeNetCore v2 layout. Without "
+                    "--categories, all 18 categories in Scan2CAD-like proportions. The default "
+                    "database of the service: --count 3049 --seed 0.")
+    p.add_argument("--out", required=True, help="output folder (must be absent or empty unless --force)")
+    p.add_argument("--count", type=int, default=3049, help="number of models (default 3049)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--categories", nargs="+", default=None, metavar="CAT",
+                   help="synset ids or names (default: all, in the default proportions)")
+    p.add_argument("--workers", type=int, default=2, help="processes (default 2; output identical)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    p.set_defaults(func=_run_cads)
+
+
+def _run_cads(args: argparse.Namespace) -> int:
+    import sys
+
+    from synth.cads.generate import generate_database
+
+    cat = generate_database(args.out, args.count, seed=args.seed, categories=args.categories,
+                            workers=args.workers, force=args.force, progress=sys.stderr.isatty())
+    print(f"synth cads: {cat['count']} models in {len(cat['categories'])} categories "
+          f"(seed {cat['seed']}) in {cat['seconds']:.1f} s -> {args.out}")
+    return 0
+
+
+def register_preview(sub: argparse._SubParsersAction) -> None:
+    """Adds `cadret synth preview`."""
+    p = sub.add_parser("preview", help="render contact sheets of a CAD database",
+                       description="Renders one contact sheet (PNG) per category of a ShapeNet-layout "
+                                   "folder. --out is a PNG path: sheets are written as "
+                                   "<stem>_<category>.png next to it (or exactly --out with one category).")
+    p.add_argument("--cads", required=True, help="CAD database folder (ShapeNet layout)")
+    p.add_argument("--out", required=True, help="PNG path (stem of the per-category sheets)")
+    p.add_argument("--per-sheet", type=int, default=24, help="models per sheet (default 24)")
+    p.add_argument("--categories", nargs="+", default=None, metavar="CAT", help="only these categories")
+    p.add_argument("--size", type=int, default=160, help="pixels per model tile (default 160)")
+    p.set_defaults(func=_run_preview)
+
+
+def _run_preview(args: argparse.Namespace) -> int:
+    from synth.cads.preview import render_sheets
+
+    paths = render_sheets(args.cads, args.out, per_sheet=args.per_sheet, categories=args.categories,
+                          tile=args.size)
+    print(f"synth preview: {len(paths)} sheet(s) -> {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def register_report(sub: argparse._SubParsersAction) -> None:
+    """Adds `cadret synth report` (difficulty and realism figures of a CAD database)."""
+    p = sub.add_parser("report", help="difficulty + realism figures of a CAD database",
+                       description="Nearest-neighbour IoU within / across categories and realism "
+                                   "statistics versus real ShapeNet samples; prints Markdown.")
+    p.add_argument("--cads", required=True, help="CAD database folder")
+    p.add_argument("--real", default=None, help="real ShapeNet v2 folder to compare with")
+    p.add_argument("--json", default=None, help="also write the figures as JSON here")
+    p.set_defaults(func=_run_report)
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from synth.cads.report import run_report
+
+    print(run_report(args.cads, real=args.real, json_out=args.json))
+    return 0
