@@ -1,0 +1,306 @@
+"""Weakly-supervised training of the encoder (METHOD.md 5.1).
+
+Each step draws B random training scans; each brings its proxy top-1 CAD over the whole
+database (argmax of its P row); the B x B in-batch P is the only training signal. One random
+shift of -2..2 voxels per axis is applied to every grid of the batch (scans and CADs alike,
+zero-filled, so the pair stays aligned). Scans and CADs go through the encoder in one forward
+pass (siamese weights, shared BatchNorm statistics). Adam at a constant learning rate.
+
+The entry point ``train`` accepts the training crops only as ``model.data.TrainingScans``, a
+type with no field for CAD ids; ground truth enters only through the optional
+``ValidationSet`` used for periodic metrics, never for batches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.data import CadDatabase, TrainingScans, ValidationSet
+from model.encoder import Encoder, EncoderConfig, embed_numpy
+from model.objectives import Batch, Objective, make_objective
+from model.proxy.similarity import SOURCES
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training hyper-parameters (paper defaults where the paper gives them).
+
+    Attributes:
+        batch_size: scans per batch (each with its proxy top-1 CAD), paper 64.
+        k, sigma, num_samples: perturbed top-k settings of the loss (paper 5, 0.05, 1000).
+        lr: Adam learning rate, constant (paper 3e-4).
+        epochs: passes over the training scans.
+        max_shift: random shifts in [-max_shift, max_shift] voxels per axis (paper 2).
+        seed: seeds initialisation, batch order, shifts and top-k noise.
+        device: "auto" (CUDA when available), "cpu" or "cuda".
+        val_every: validate every this many epochs (and after the last).
+        objective: name from ``model.objectives.OBJECTIVES`` (ignored when one is passed in).
+        threads: torch CPU threads (None: leave torch's setting).
+    """
+
+    batch_size: int = 64
+    k: int = 5
+    sigma: float = 0.05
+    num_samples: int = 1000
+    lr: float = 3e-4
+    epochs: int = 10
+    max_shift: int = 2
+    seed: int = 0
+    device: str = "auto"
+    val_every: int = 1
+    objective: str = "topk"
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
+                          ("max_shift", 0), ("val_every", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
+        if self.k > self.batch_size:
+            raise ValueError(f"TrainConfig.k ({self.k}) must be <= batch_size ({self.batch_size})")
+        for name in ("sigma", "lr"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"TrainConfig.{name} must be finite and > 0, got {value!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"TrainConfig.device must be auto, cpu or cuda, got {self.device!r}")
+
+    def resolve_device(self) -> torch.device:
+        """Returns the torch device ("auto": CUDA when available)."""
+        if self.device == "auto":
+            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        return torch.device(self.device)
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` gives back: the trained encoder, the curves, and the summary record."""
+
+    encoder: Encoder
+    history: dict[str, list]
+    record: dict = field(default_factory=dict)
+
+
+def shift_grids(grids: torch.Tensor, shift: tuple[int, int, int]) -> torch.Tensor:
+    """Returns (B, R, R, R) grids translated by ``shift`` voxels per axis, zero-filled."""
+    r = grids.shape[1]
+    out = torch.zeros_like(grids)
+    src = tuple(slice(max(0, -d), r - max(0, d)) for d in shift)
+    dst = tuple(slice(max(0, d), r - max(0, -d)) for d in shift)
+    out[(slice(None), *dst)] = grids[(slice(None), *src)]
+    return out
+
+
+def retrieval_accuracy(scores: np.ndarray, gt: np.ndarray, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
+    """Returns Top-k accuracies: a ground-truth CAD is among the k best-scored CADs.
+
+    Args:
+        scores: (Q, C) similarity of each query with each CAD (higher is better).
+        gt: (Q, G) int ground-truth CAD rows, -1 padded.
+
+    >>> retrieval_accuracy(np.array([[0.9, 0.1], [0.2, 0.8]]), np.array([[0], [0]]), ks=(1,))
+    {'top1': 0.5}
+    """
+    scores = np.asarray(scores)
+    gt = np.asarray(gt)
+    out = {}
+    kmax = min(max(ks), scores.shape[1])
+    top = np.argsort(-scores, axis=1, kind="stable")[:, :kmax]  # (Q, kmax)
+    hit = (top[:, :, None] == gt[:, None, :]) & (gt[:, None, :] >= 0)  # (Q, kmax, G)
+    for k in ks:
+        out[f"top{k}"] = float(hit[:, :k].any(axis=(1, 2)).mean()) if len(gt) else 0.0
+    return out
+
+
+def random_baseline(gt: np.ndarray, num_cads: int, ks: tuple[int, ...] = (1, 5)) -> dict[str, float]:
+    """Returns the expected Top-k of a uniformly random ranking (exact, per query GT set size)."""
+    sizes = (np.asarray(gt) >= 0).sum(axis=1)
+    out = {}
+    for k in ks:
+        # P(no ground-truth CAD among k random picks without replacement)
+        miss = np.array([math.comb(num_cads - g, k) / math.comb(num_cads, k) for g in sizes])
+        out[f"top{k}"] = float(np.mean(1.0 - miss)) if len(sizes) else 0.0
+    return out
+
+
+def validate(encoder: Encoder, validation: ValidationSet, database: CadDatabase,
+             device: torch.device, cad_emb: np.ndarray | None = None) -> dict[str, float]:
+    """Returns Top-1 / Top-5 of the encoder on the validation set against the whole database."""
+    if cad_emb is None:
+        cad_emb = embed_numpy(encoder, database.occupancy, database.scale, 128, device)
+    q = embed_numpy(encoder, validation.scans.occupancy, validation.scans.scale, 128, device)
+    return retrieval_accuracy(q @ cad_emb.T, validation.gt)
+
+
+def _check_training_scans(scans: object) -> TrainingScans:
+    # exactly TrainingScans: a subclass or any other container could carry associations
+    if type(scans) is not TrainingScans:
+        raise TypeError(
+            f"`scans` must be model.data.TrainingScans (crops without CAD ids), got {type(scans).__name__}"
+        )
+    names = {f.name for f in dataclasses.fields(TrainingScans)}
+    extra = sorted(set(vars(scans)) - names)
+    if extra:
+        raise TypeError(f"`scans` carries attributes beyond the crop fields: {extra}")
+    return scans
+
+
+def train(
+    scans: TrainingScans,
+    database: CadDatabase,
+    proxy: Mapping[str, np.ndarray],
+    config: TrainConfig = TrainConfig(),
+    encoder_config: EncoderConfig | None = None,
+    objective: Objective | None = None,
+    validation: ValidationSet | None = None,
+    progress: bool = True,
+    on_validation: Callable[[Encoder, dict], None] | None = None,
+) -> TrainResult:
+    """Trains an encoder on weak supervision and returns it with its curves and record.
+
+    Args:
+        scans: N training crops (``TrainingScans`` only; see the module docstring).
+        database: the C CADs the proxy compares against.
+        proxy: source name -> (N, C) proxy matrix (``model.proxy.SOURCES``); the objective's
+            source must be present.
+        config: hyper-parameters.
+        encoder_config: architecture (default ``EncoderConfig("fast")``).
+        objective: the loss (default ``make_objective(config.objective, k, sigma, num_samples)``).
+        validation: crops with ground truth for periodic Top-1 / Top-5 (never for batches).
+        progress: show a tqdm bar with the running loss.
+        on_validation: called with (encoder, metrics) after each validation (checkpointing).
+    """
+    scans = _check_training_scans(scans)
+    if not isinstance(database, CadDatabase):
+        raise TypeError(f"`database` must be model.data.CadDatabase, got {type(database).__name__}")
+    objective = objective or make_objective(config.objective, config.k, config.sigma, config.num_samples)
+    if objective.source not in SOURCES or objective.source not in proxy:
+        raise ValueError(f"`proxy` lacks the objective's source {objective.source!r}; has {sorted(proxy)}")
+    table = np.asarray(proxy[objective.source], dtype=np.float32)
+    if table.shape != (len(scans), len(database)):
+        raise ValueError(f"proxy matrix has shape {table.shape}, expected {(len(scans), len(database))}")
+    if len(scans) < config.batch_size:
+        raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
+    device = config.resolve_device()
+    torch.manual_seed(config.seed)
+    encoder = Encoder(encoder_config or EncoderConfig("fast")).to(device)
+    optimizer = torch.optim.Adam(encoder.parameters(), lr=config.lr)
+    rng = np.random.default_rng(config.seed)
+    gen = torch.Generator(device=device).manual_seed(config.seed)
+    positives = table.argmax(axis=1)  # (N,) proxy top-1 CAD of every scan, whole database
+
+    history: dict[str, list] = {"step": [], "loss": [], "val_epoch": [], "top1": [], "top5": []}
+    record: dict = {"train_config": dataclasses.asdict(config), "objective": objective.describe(),
+                    "encoder_config": encoder.config.to_dict(), "train_scans": len(scans),
+                    "database_cads": len(database), "device": str(device)}
+    if validation is not None:
+        record["baselines"] = {
+            "random": random_baseline(validation.gt, len(database)),
+            "untrained": validate(encoder, validation, database, device),
+        }
+        record["val_queries"] = len(validation)
+
+    steps_per_epoch = len(scans) // config.batch_size
+    total = steps_per_epoch * config.epochs
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc="train", unit="step")
+    occ_all, scale_all = database.occupancy, database.scale
+    start_time = time.perf_counter()
+    step = 0
+    for epoch in range(1, config.epochs + 1):
+        order = rng.permutation(len(scans))
+        encoder.train()
+        for b in range(steps_per_epoch):
+            rows = order[b * config.batch_size : (b + 1) * config.batch_size]  # (B,)
+            cads = positives[rows]  # (B,)
+            p = torch.from_numpy(table[rows][:, cads]).to(device)  # (B, B)
+            grids = np.concatenate([scans.occupancy[rows], occ_all[cads]])  # (2B, R, R, R)
+            scale = np.concatenate([scans.scale[rows], scale_all[cads]])  # (2B, 3)
+            x = torch.from_numpy(grids).to(device, torch.float32)
+            if config.max_shift:
+                shift = tuple(int(s) for s in rng.integers(-config.max_shift, config.max_shift + 1, 3))
+                x = shift_grids(x, shift)
+            emb = encoder(x, torch.from_numpy(scale).to(device))  # (2B, E)
+            batch = Batch(torch.from_numpy(rows), torch.from_numpy(cads), p, gen)
+            loss = objective.loss(emb[: len(rows)], emb[len(rows) :], batch)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"training loss became {loss.item()} at step {step}")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            step += 1
+            history["step"].append(step)
+            history["loss"].append(float(loss.item()))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(epoch=epoch, loss=f"{np.mean(history['loss'][-20:]):.4f}")
+        if validation is not None and (epoch % config.val_every == 0 or epoch == config.epochs):
+            metrics = validate(encoder, validation, database, device)
+            history["val_epoch"].append(epoch)
+            history["top1"].append(metrics["top1"])
+            history["top5"].append(metrics["top5"])
+            if bar is not None:
+                bar.write(f"epoch {epoch}: val top1 {metrics['top1']:.3f} top5 {metrics['top5']:.3f}")
+            if on_validation is not None:
+                on_validation(encoder, metrics)
+    if bar is not None:
+        bar.close()
+    encoder.eval()
+    record.update(
+        epochs=config.epochs,
+        steps=step,
+        train_seconds=round(time.perf_counter() - start_time, 1),
+        first_loss=history["loss"][0] if history["loss"] else None,
+        final_loss=float(np.mean(history["loss"][-steps_per_epoch:])) if history["loss"] else None,
+    )
+    if history["top1"]:
+        record["final_val"] = {"top1": history["top1"][-1], "top5": history["top5"][-1]}
+    return TrainResult(encoder=encoder, history=history, record=record)
+
+
+def plot_curves(history: Mapping[str, list], path: Path | str) -> None:
+    """Writes a PNG of the loss (per step, smoothed) and validation Top-1 / Top-5 (per epoch)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from index.atomic import write_bytes_atomic
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    loss = np.asarray(history.get("loss", []), dtype=np.float64)
+    if len(loss):
+        w = max(1, len(loss) // 50)
+        smooth = np.convolve(loss, np.ones(w) / w, mode="valid")
+        axes[0].plot(history["step"], loss, alpha=0.25, color="C0", label="loss")
+        axes[0].plot(history["step"][w - 1 :], smooth, color="C0", label=f"mean of {w}")
+        axes[0].legend()
+    axes[0].set_xlabel("step")
+    axes[0].set_ylabel("training loss")
+    if history.get("val_epoch"):
+        axes[1].plot(history["val_epoch"], history["top1"], "o-", label="val Top-1")
+        axes[1].plot(history["val_epoch"], history["top5"], "s-", label="val Top-5")
+        axes[1].legend()
+    axes[1].set_xlabel("epoch")
+    axes[1].set_ylabel("accuracy")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
