@@ -1,0 +1,1 @@
+"""Retrieval methods compared by the evaluation runner, one module per method."""

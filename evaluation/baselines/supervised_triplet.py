@@ -1,0 +1,108 @@
+"""Supervised triplet embedding (JointEmbedding-like, after Dahnert et al. 2019).
+
+The only method that sees scan-CAD associations: it reads the ground truth of the *train*
+split explicitly from ``<scans>/evaluation.json`` (``evaluation.benchmark.read_ground_truth``),
+never through the weakly-supervised training data path (crop files carry no CAD ids).
+
+Training: a siamese encoder (fast architecture), triplets (scan crop, one of its ground-truth
+CADs, a negative CAD outside its ground-truth set; half of the negatives from the same
+category, so that the embedding learns more than the category), cosine triplet margin loss.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from evaluation.baselines.base import MethodResult
+from evaluation.baselines.training import (
+    FAST_ARCH,
+    as_tensors,
+    cached_encoder,
+    embed_and_score,
+    file_digest,
+    ids_digest,
+    random_shift,
+)
+
+NAME = "supervised_triplet"
+LEARNING_RATE = 1e-3
+MARGIN = 0.2
+
+
+def train_associations(benchmark, train) -> tuple[np.ndarray, list[list[int]]]:
+    """Returns (rows of train crops that have ground truth, their ranked GT CAD rows)."""
+    from evaluation.benchmark import read_ground_truth
+
+    row = {c: i for i, c in enumerate(benchmark.cad_ids)}
+    gt = read_ground_truth(benchmark.scans_dir, train.keys)  # explicit train-split supervision
+    keep, lists = [], []
+    for i, k in enumerate(train.keys):
+        ids = [row[c] for c in gt[str(k)] if c in row]
+        if ids:
+            keep.append(i)
+            lists.append(ids)
+    if not keep:
+        raise ValueError("supervised baseline: no train object has a ground-truth CAD in `--cads`")
+    return np.asarray(keep, dtype=np.int64), lists
+
+
+def _train(benchmark, context, train):
+    import torch
+
+    from model.encoder import Encoder, EncoderConfig
+
+    torch.manual_seed(context.seed)
+    rng = np.random.default_rng(context.seed)
+    rows, gts = train_associations(benchmark, train)
+    by_cat: dict[str, np.ndarray] = {}
+    for c in set(benchmark.cad_categories.tolist()):
+        by_cat[c] = np.flatnonzero(benchmark.cad_categories == c)
+    encoder = Encoder(EncoderConfig(arch=FAST_ARCH, resolution=benchmark.resolution))
+    opt = torch.optim.Adam(encoder.parameters(), lr=LEARNING_RATE)
+    encoder.train()
+    b = context.train_batch
+    for _ in range(context.steps):
+        pick = rng.integers(0, len(rows), size=b)
+        anchors = rows[pick]
+        pos = np.array([gts[p][rng.integers(0, len(gts[p]))] for p in pick])
+        neg = np.empty(b, dtype=np.int64)
+        for j, p in enumerate(pick):
+            pool = by_cat.get(benchmark.cad_categories[pos[j]]) if rng.random() < 0.5 else None
+            if pool is None or len(pool) <= len(gts[p]):
+                pool = np.arange(benchmark.num_cads)
+            while True:
+                cand = int(pool[rng.integers(0, len(pool))])
+                if cand not in gts[p]:
+                    break
+            neg[j] = cand
+        occ = np.concatenate(
+            [train.occupancy[anchors], benchmark.cad_occupancy[pos], benchmark.cad_occupancy[neg]]
+        )
+        scale = np.concatenate([train.scale[anchors], benchmark.cad_scale[pos], benchmark.cad_scale[neg]])
+        o, s = as_tensors(random_shift(occ, rng), scale)
+        emb = encoder(o, s)
+        a, p_, n_ = emb[:b], emb[b : 2 * b], emb[2 * b :]
+        loss = torch.relu(MARGIN - (a * p_).sum(1) + (a * n_).sum(1)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return encoder
+
+
+def score(benchmark, context) -> MethodResult:
+    """Trains (or loads from the cache) the supervised embedding and retrieves with it."""
+    train = benchmark.load_split("train")
+    key = {
+        "method": NAME, "arch": FAST_ARCH, "steps": context.steps, "batch": context.train_batch,
+        "seed": context.seed, "lr": LEARNING_RATE, "margin": MARGIN,
+        "train_crops": file_digest(benchmark.train_crop_file),
+        "ground_truth": file_digest(benchmark.scans_dir / "evaluation.json"),
+        "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution,
+    }
+    encoder, seconds, folder = cached_encoder(
+        context.cache_dir, NAME, key, lambda: _train(benchmark, context, train), context.retrain
+    )
+    result = embed_and_score(encoder, benchmark, context)
+    result.train_seconds = seconds
+    result.notes = {"checkpoint": str(folder), "supervision": "train-split scan-CAD associations"}
+    return result

@@ -1,0 +1,102 @@
+"""Shared plumbing of the trained baselines: short seeded training runs cached on disk.
+
+A trained baseline is cached as a model checkpoint (``model.checkpoint`` format) under
+``<cache>/baselines/<name>-<key>/``, where the key hashes everything the weights depend on
+(method, hyper-parameters, seed, the training crop file, the CAD ids, and for the supervised
+baseline the ground-truth file), so re-running ``cadret evaluate`` does not retrain and a
+changed input never serves stale weights.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from evaluation.baselines.base import MethodResult, cosine_scores
+
+FAST_ARCH = "fast"  # the lean CPU architecture keeps every baseline to about a minute
+
+
+def file_digest(path: Path) -> str:
+    """Returns the sha256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def ids_digest(ids) -> str:
+    """Returns the sha256 hex digest of a list of ids (e.g. the CAD database trained against)."""
+    return hashlib.sha256("\n".join(map(str, ids)).encode()).hexdigest()
+
+
+def cache_key(parts: dict) -> str:
+    """Returns a 16-hex key of a JSON-serialisable description of a training run."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def cached_encoder(
+    cache_dir: Path, name: str, key_parts: dict, train: Callable[[], object], retrain: bool = False
+):
+    """Returns (encoder, train_seconds, checkpoint dir): loaded from the cache or trained now.
+
+    ``train()`` must return a ``model.encoder.Encoder``; it is saved with
+    ``model.checkpoint.save_checkpoint`` together with ``key_parts`` as its record.
+    """
+    from model.checkpoint import load_checkpoint, save_checkpoint
+
+    folder = Path(cache_dir) / "baselines" / f"{name}-{cache_key(key_parts)}"
+    if (folder / "config.json").is_file() and not retrain:
+        return load_checkpoint(folder).encoder, 0.0, folder
+    t0 = time.perf_counter()
+    encoder = train()
+    seconds = time.perf_counter() - t0
+    save_checkpoint(folder, encoder, {"baseline": name, "train_seconds": seconds, **key_parts})
+    return encoder, seconds, folder
+
+
+def random_shift(batch: np.ndarray, rng: np.random.Generator, max_shift: int = 2) -> np.ndarray:
+    """Returns (B, R, R, R) grids shifted by one random offset in [-2, 2]^3 voxels (whole batch).
+
+    The padding ring is empty, so rolling by at most the padding never wraps occupied voxels
+    of a well-padded grid around the border.
+    """
+    shift = tuple(int(s) for s in rng.integers(-max_shift, max_shift + 1, size=3))
+    return np.roll(batch, shift, axis=(1, 2, 3))
+
+
+def embed_and_score(encoder, benchmark, context) -> MethodResult:
+    """Returns cosine scores of a trained encoder, timing the query side (embed + score)."""
+    import torch
+
+    from model.encoder import embed_numpy
+
+    torch.set_num_threads(context.threads)
+    cads = embed_numpy(
+        encoder, benchmark.cad_occupancy, benchmark.cad_scale, batch_size=context.batch_size,
+        device="cpu",
+    )
+    t0 = time.perf_counter()
+    queries = embed_numpy(
+        encoder, benchmark.query_occupancy, benchmark.query_scale, batch_size=context.batch_size,
+        device="cpu",
+    )
+    scores = cosine_scores(queries, cads)
+    dt = time.perf_counter() - t0
+    return MethodResult(scores=scores, seconds_per_query=dt / max(benchmark.num_queries, 1))
+
+
+def as_tensors(occupancy: np.ndarray, scale: np.ndarray):
+    """Returns float32 torch tensors (B, R, R, R) and (B, 3) of a numpy batch."""
+    import torch
+
+    return (
+        torch.from_numpy(np.ascontiguousarray(occupancy, dtype=np.float32)),
+        torch.from_numpy(np.ascontiguousarray(scale, dtype=np.float32)),
+    )

@@ -1,0 +1,312 @@
+"""The evaluation benchmark in memory: test queries, their ground truth, the CAD database.
+
+Loading is split in two so that bad input fails before any heavy work:
+:func:`check_inputs` reads only small files (splits, the crop file header, the ground truth,
+the CAD catalog) and raises ``ValueError`` for every problem it can see; :func:`load_benchmark`
+then voxelises (or reads from the cache) the whole CAD database with the training pipeline's
+loader (``model.data.load_cad_database``), so evaluation sees the very grids training saw.
+
+Ground truth is read here from ``<scans>/evaluation.json`` for the *test* split only; the
+supervised baseline that needs train-split associations reads them itself, explicitly
+(:func:`read_ground_truth` with ``split="train"``), and no other method ever receives them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+BOX_KINDS = ("gt", "predicted")
+PROTOCOLS = ("seen", "unseen")
+
+
+@dataclass
+class Queries:
+    """Scan-object crops of one split.
+
+    keys: (N,) object keys "<scene>:<index>".
+    categories: (N,) synset strings.
+    occupancy: (N, R, R, R) bool.  mask: (N, R, R, R) bool observed space.  scale: (N, 3) float32.
+    """
+
+    keys: np.ndarray
+    categories: np.ndarray
+    occupancy: np.ndarray
+    mask: np.ndarray
+    scale: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+
+@dataclass
+class Benchmark:
+    """Test queries with ground truth and the CAD database, as index-aligned arrays.
+
+    cad_ids: (C,) "<synset>/<model_id>", sorted.  cad_categories: (C,) synsets.
+    cad_occupancy: (C, R, R, R) bool.  cad_scale: (C, 3) float32.
+    queries: the test split.  ground_truth: Q lists of 1-3 ranked CAD row indices.
+    """
+
+    protocol: str
+    boxes: str
+    resolution: int
+    scans_dir: Path
+    cads_dir: Path
+    cad_ids: np.ndarray
+    cad_categories: np.ndarray
+    cad_mesh_paths: list[Path]
+    cad_occupancy: np.ndarray
+    cad_scale: np.ndarray
+    queries: Queries
+    ground_truth: list[list[int]]
+
+    @property
+    def num_queries(self) -> int:
+        return len(self.queries)
+
+    @property
+    def num_cads(self) -> int:
+        return len(self.cad_ids)
+
+    @property
+    def query_occupancy(self) -> np.ndarray:
+        return self.queries.occupancy
+
+    @property
+    def query_scale(self) -> np.ndarray:
+        return self.queries.scale
+
+    @property
+    def query_categories(self) -> np.ndarray:
+        return self.queries.categories
+
+    @property
+    def train_crop_file(self) -> Path:
+        return crop_file(self.scans_dir, "train")
+
+    def load_split(self, split: str) -> Queries:
+        """Returns the crops of another split (train/val) of the same scans, e.g. for training."""
+        return read_queries(crop_file(self.scans_dir, split))
+
+
+def crop_file(scans_dir: Path, split: str) -> Path:
+    """Returns the crop file of a split, ``<scans>/crops/<split>.npz``."""
+    return Path(scans_dir) / "crops" / f"{split}.npz"
+
+
+def read_box_kind(scans_dir: Path) -> str:
+    """Returns the box kind a scans folder was made with (``manifest.json`` "boxes"; "gt" if absent).
+
+    A predicted-box benchmark is its own scans folder (``cadret synth scans --boxes predicted``):
+    the boxes of every crop come from the simulated detector.
+    """
+    path = Path(scans_dir) / "manifest.json"
+    if not path.is_file():
+        return "gt"
+    boxes = json.loads(path.read_text()).get("boxes", "gt")
+    if boxes not in BOX_KINDS:
+        raise ValueError(f"{path}: `boxes` must be one of {BOX_KINDS}, got {boxes!r}")
+    return boxes
+
+
+def crop_resolution(path: Path) -> int:
+    """Returns the grid resolution stored in a crop file without unpacking its grids."""
+    if not path.is_file():
+        raise ValueError(f"crop file missing: {path}")
+    with np.load(path, allow_pickle=False) as z:
+        if "resolution" not in z.files:
+            raise ValueError(f"crop file {path} has no `resolution` array")
+        return int(z["resolution"])
+
+
+def read_queries(path: Path) -> Queries:
+    """Returns the crops of one file (format: docs/ARCHITECTURE.md, "Scan crops on disk")."""
+    from readers.crops import read_crops
+
+    crops = read_crops(path)
+    return Queries(
+        keys=np.asarray(crops.object_key).astype(str),
+        categories=np.asarray(crops.category).astype(str),
+        occupancy=np.asarray(crops.occupancy(), dtype=bool),
+        mask=np.asarray(crops.mask(), dtype=bool),
+        scale=np.asarray(crops.scale, dtype=np.float32),
+    )
+
+
+def read_splits(scans_dir: Path) -> dict:
+    """Returns ``<scans>/splits.json`` ({"protocol", "train", "val", "test"})."""
+    path = Path(scans_dir) / "splits.json"
+    if not path.is_file():
+        raise ValueError(f"`--scans` {scans_dir}: splits.json missing")
+    data = json.loads(path.read_text())
+    if data.get("protocol") not in PROTOCOLS:
+        raise ValueError(f"{path}: `protocol` must be one of {PROTOCOLS}, got {data.get('protocol')!r}")
+    return data
+
+
+def _gt_entry_ids(entry: object, key: str) -> list[str]:
+    """Returns the ranked CAD ids of one evaluation.json entry (list of ids or of records)."""
+    if isinstance(entry, dict):
+        for name in ("cads", "ranked", "ground_truth", "gt", "matches"):
+            if name in entry:
+                return _gt_entry_ids(entry[name], key)
+        raise ValueError(f"evaluation.json: entry {key!r} has no ranked CAD list")
+    if not isinstance(entry, list):
+        raise ValueError(f"evaluation.json: entry {key!r} must be a list, got {type(entry).__name__}")
+    ids = []
+    for item in entry:
+        if isinstance(item, str):
+            ids.append(item)
+        elif isinstance(item, dict) and ("cad_id" in item or "id" in item):
+            ids.append(str(item.get("cad_id", item.get("id"))))
+        elif isinstance(item, list | tuple) and item and isinstance(item[0], str):
+            ids.append(item[0])
+        else:
+            raise ValueError(f"evaluation.json: entry {key!r} holds an unreadable item {item!r}")
+    return ids
+
+
+def read_ground_truth(scans_dir: Path, keys: np.ndarray | list[str]) -> dict[str, list[str]]:
+    """Returns {object key: ranked 1-3 CAD ids} for the given object keys.
+
+    This is the only reader of scan-CAD associations in the evaluation package. Raises
+    ``ValueError`` when the file is missing or a key has no ground truth.
+    """
+    path = Path(scans_dir) / "evaluation.json"
+    if not path.is_file():
+        raise ValueError(f"`--scans` {scans_dir}: evaluation.json (the ground truth) missing")
+    data = json.loads(path.read_text())
+    table = data.get("objects", data) if isinstance(data, dict) else None
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: expected an object keyed by object key")
+    out: dict[str, list[str]] = {}
+    missing = []
+    for key in keys:
+        key = str(key)
+        if key not in table:
+            missing.append(key)
+            continue
+        ids = _gt_entry_ids(table[key], key)[:3]
+        if not ids:
+            raise ValueError(f"{path}: object {key!r} has an empty ground-truth list")
+        out[key] = ids
+    if missing:
+        raise ValueError(f"{path}: {len(missing)} test objects have no ground truth, e.g. {missing[:3]}")
+    return out
+
+
+@dataclass
+class CheckedInputs:
+    """What :func:`check_inputs` found: enough to load the benchmark without re-validating."""
+
+    protocol: str
+    boxes: str
+    resolution: int
+    scans_dir: Path
+    cads_dir: Path
+    catalog: list
+    query_file: Path
+    gt_ids: dict[str, list[str]]
+    query_keys: np.ndarray
+
+
+def check_inputs(
+    cads_dir: Path, scans_dir: Path, protocol: str | None = None, boxes: str | None = None
+) -> CheckedInputs:
+    """Validates the scans folder and the CAD folder against each other; no heavy work.
+
+    Raises ``ValueError`` naming the problem: missing folders or files, a protocol that does
+    not match ``splits.json``, a box kind that does not match ``manifest.json``, or
+    ground-truth CADs absent from the CAD folder.
+    """
+    from readers.shapenet import read_catalog
+
+    cads_dir, scans_dir = Path(cads_dir), Path(scans_dir)
+    if not scans_dir.is_dir():
+        raise ValueError(f"`--scans` {scans_dir} is not a folder")
+    if not cads_dir.is_dir():
+        raise ValueError(f"`--cads` {cads_dir} is not a folder")
+    splits = read_splits(scans_dir)
+    if protocol is not None and protocol != splits["protocol"]:
+        raise ValueError(
+            f"`--protocol` {protocol} does not match {scans_dir / 'splits.json'} "
+            f"(protocol {splits['protocol']!r})"
+        )
+    kind = read_box_kind(scans_dir)
+    if boxes is not None and boxes != kind:
+        raise ValueError(
+            f"`--boxes` {boxes} does not match {scans_dir / 'manifest.json'} (boxes {kind!r}); "
+            f"predicted-box crops come from `cadret synth scans --boxes predicted`"
+        )
+    boxes = kind
+    qfile = crop_file(scans_dir, "test")
+    resolution = crop_resolution(qfile)
+    with np.load(qfile, allow_pickle=False) as z:
+        keys = z["object_key"].astype(str)
+    if len(keys) == 0:
+        raise ValueError(f"{qfile}: the test split holds no objects")
+    gt = read_ground_truth(scans_dir, keys)
+    catalog = read_catalog(cads_dir)
+    known = {e.cad_id for e in catalog}
+    absent = sorted({c for ids in gt.values() for c in ids} - known)
+    if absent:
+        raise ValueError(
+            f"`--cads` {cads_dir} misses {len(absent)} annotated ground-truth CAD models "
+            f"(e.g. {absent[:3]}); evaluate against the CAD folder the scans were made from"
+        )
+    return CheckedInputs(
+        protocol=splits["protocol"], boxes=boxes, resolution=resolution, scans_dir=scans_dir,
+        cads_dir=cads_dir, catalog=catalog, query_file=qfile, gt_ids=gt, query_keys=keys,
+    )
+
+
+def load_benchmark(
+    checked: CheckedInputs, voxel_cache: Path | None = None, progress: bool = False
+) -> Benchmark:
+    """Returns the benchmark: test queries, ground truth as CAD rows, voxelised database.
+
+    ``voxel_cache``: the CAD voxel cache folder (None: ``model.data``'s default, shared with
+    `cadret train` and the index).
+    """
+    from model.data import load_cad_database
+
+    catalog = checked.catalog
+    cad_ids = np.array([e.cad_id for e in catalog])
+    row = {c: i for i, c in enumerate(cad_ids)}
+    # the training pipeline's own loader: the very voxels the models were trained against
+    db = load_cad_database(checked.cads_dir, voxel_cache, resolution=checked.resolution, progress=progress)
+    if list(db.ids) != list(cad_ids):
+        raise ValueError(f"`--cads` {checked.cads_dir}: the catalog changed while loading")
+    occ, scale = db.occupancy, db.scale
+    queries = read_queries(checked.query_file)
+    gt = [[row[c] for c in checked.gt_ids[str(k)]] for k in queries.keys]
+    return Benchmark(
+        protocol=checked.protocol,
+        boxes=checked.boxes,
+        resolution=checked.resolution,
+        scans_dir=checked.scans_dir,
+        cads_dir=checked.cads_dir,
+        cad_ids=cad_ids,
+        cad_categories=np.array([e.synset for e in catalog]),
+        cad_mesh_paths=[Path(e.mesh_path) for e in catalog],
+        cad_occupancy=occ,
+        cad_scale=scale,
+        queries=queries,
+        ground_truth=gt,
+    )
+
+
+def subset_queries(benchmark: Benchmark, count: int, seed: int = 0) -> Benchmark:
+    """Returns the benchmark restricted to a seeded random subset of ``count`` test queries."""
+    from dataclasses import replace
+
+    if count >= benchmark.num_queries:
+        return benchmark
+    rows = np.sort(np.random.default_rng(seed).choice(benchmark.num_queries, size=count, replace=False))
+    q = benchmark.queries
+    sub = Queries(q.keys[rows], q.categories[rows], q.occupancy[rows], q.mask[rows], q.scale[rows])
+    return replace(benchmark, queries=sub, ground_truth=[benchmark.ground_truth[i] for i in rows])

@@ -1,0 +1,173 @@
+"""`cadret evaluate` (paper tables on the synthetic benchmark) and `cadret evaluate-real`.
+
+Light module: heavy imports happen inside the command functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+from pathlib import Path
+
+
+def default_cache() -> Path:
+    """Returns the evaluation cache folder ($CADRET_CACHE_DIR/evaluation or ~/.cache/cadret/evaluation)."""
+    root = os.environ.get("CADRET_CACHE_DIR")
+    return (Path(root) if root else Path.home() / ".cache" / "cadret") / "evaluation"
+
+
+def _methods(value: str) -> list[str]:
+    return [v for v in value.replace(",", " ").split() if v]
+
+
+def register(subparsers) -> None:
+    """Adds the `evaluate` and `evaluate-real` verbs."""
+    p = subparsers.add_parser(
+        "evaluate",
+        help="paper metrics of every method on a benchmark's test split",
+        description=(
+            "Runs the learned checkpoint, the baselines and the ablations on the test split of "
+            "--scans against the CAD database --cads; writes a JSON document (a `metrics` object "
+            "per method) and optionally markdown tables in the paper's layout and PNG pictures."
+        ),
+    )
+    p.add_argument("--checkpoint", type=Path, help="checkpoint folder of the method under evaluation (`ours`)")
+    p.add_argument("--cads", type=Path, required=True, help="CAD database folder (ShapeNet layout)")
+    p.add_argument("--scans", type=Path, required=True, help="scans folder (crops/, evaluation.json, splits.json)")
+    p.add_argument("--protocol", choices=("seen", "unseen"), help="expected protocol (checked against splits.json)")
+    p.add_argument("--boxes", choices=("gt", "predicted"),
+                   help="expected box kind (checked against the scans' manifest.json)")
+    p.add_argument("--methods", type=_methods, help="methods to run (comma/space separated); default: all")
+    p.add_argument("--json", type=Path, required=True, help="output JSON file")
+    p.add_argument("--markdown", type=Path, help="output markdown file")
+    p.add_argument("--figures", type=Path, help="folder for retrieval pictures (PNG)")
+    p.add_argument("--figure-methods", type=_methods, default=["ours", "supervised_triplet"],
+                   help="methods drawn in the pictures")
+    p.add_argument("--figure-queries", type=int, default=6, help="queries per picture")
+    p.add_argument("--cache", type=Path, default=None, help="cache folder (default: $CADRET_CACHE_DIR/evaluation)")
+    p.add_argument("--voxel-cache", type=Path, default=None,
+                   help="CAD voxel cache (default $CADRET_CACHE_DIR/voxels, shared with `cadret train`)")
+    p.add_argument("--proxy-cache", type=Path, default=None,
+                   help="proxy cache (default <scans>/proxy, as `cadret train`)")
+    p.add_argument("--steps", type=int, default=150, help="training steps of each trained baseline")
+    p.add_argument("--train-batch", type=int, default=32, help="batch size of the trained baselines")
+    p.add_argument("--train-subset", type=int, default=0,
+                   help="0: whole train split for the weak ablations (reuses `cadret train`'s proxy "
+                        "cache); N: a seeded subset of N crops")
+    p.add_argument("--max-queries", type=int, default=None, help="evaluate a seeded subset of the test queries")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--retrain", action="store_true", help="ignore cached baseline checkpoints")
+    p.set_defaults(func=run_evaluate)
+
+    r = subparsers.add_parser(
+        "evaluate-real",
+        help="retrieve for the real ScanNet scene's instances; category agreement + pictures",
+    )
+    r.add_argument("--checkpoint", type=Path, required=True)
+    r.add_argument("--cads", type=Path, required=True, help="default CAD database folder")
+    r.add_argument("--realdata", type=Path, default=None,
+                   help="shared real-data folder (default: ../shared/realdata from the repository)")
+    r.add_argument("--json", type=Path, required=True)
+    r.add_argument("--markdown", type=Path)
+    r.add_argument("--figures", type=Path)
+    r.add_argument("--voxel-cache", type=Path, default=None)
+    r.add_argument("--threads", type=int, default=2)
+    r.set_defaults(func=run_realcheck)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """Returns the `cadret evaluate` command line equivalent to parsed arguments."""
+    parts = ["cadret", "evaluate"]
+    for name in ("checkpoint", "cads", "scans", "protocol", "boxes"):
+        value = getattr(args, name)
+        if value is not None:
+            parts += [f"--{name}", str(value)]
+    if args.methods:
+        parts += ["--methods", ",".join(args.methods)]
+    for name, default in (("steps", 150), ("train_batch", 32), ("train_subset", 0),
+                          ("max_queries", None), ("seed", 0)):
+        value = getattr(args, name)
+        if value != default:
+            parts += [f"--{name.replace('_', '-')}", str(value)]
+    parts += ["--json", str(args.json)]
+    if args.markdown:
+        parts += ["--markdown", str(args.markdown)]
+    return shlex.join(parts)
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Validates every input, then runs the methods and writes the reports."""
+    import json
+    import sys
+    import time
+
+    from evaluation.baselines.base import Context
+    from evaluation.baselines.learned import check_checkpoint
+    from evaluation.benchmark import check_inputs, load_benchmark, subset_queries
+    from evaluation.report import build_document, markdown, write_text_atomic
+    from evaluation.runner import resolve_methods, run
+
+    if args.train_subset < 0:
+        raise ValueError(f"`--train-subset` must be >= 0, got {args.train_subset}")
+    for name in ("steps", "train_batch", "threads", "figure_queries"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"`--{name.replace('_', '-')}` must be >= 1, got {getattr(args, name)}")
+    if args.max_queries is not None and args.max_queries < 1:
+        raise ValueError(f"`--max-queries` must be >= 1, got {args.max_queries}")
+    # every check that needs no heavy work comes first
+    names = resolve_methods(args.methods, args.checkpoint is not None)
+    checked = check_inputs(args.cads, args.scans, args.protocol, args.boxes)
+    if args.checkpoint is not None:
+        check_checkpoint(args.checkpoint, checked.resolution)
+    cache = args.cache or default_cache()
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    bench = load_benchmark(checked, args.voxel_cache, progress=sys.stderr.isatty())
+    if args.max_queries is not None:
+        bench = subset_queries(bench, args.max_queries, args.seed)
+    print(f"benchmark: {bench.num_queries} test queries, {bench.num_cads} CADs "
+          f"({bench.protocol}, {bench.boxes} boxes), loaded in {time.perf_counter() - t0:.0f} s",
+          file=sys.stderr)
+    context = Context(
+        seed=args.seed, cache_dir=cache, checkpoint=args.checkpoint, steps=args.steps,
+        train_batch=args.train_batch, train_subset=args.train_subset, threads=args.threads,
+        retrain=args.retrain, proxy_cache=args.proxy_cache,
+    )
+    results = run(bench, names, context)
+    meta = {
+        "protocol": bench.protocol, "boxes": bench.boxes, "command": command_line(args),
+        "num_queries": bench.num_queries, "num_cads": bench.num_cads, "scans": str(args.scans),
+        "cads": str(args.cads), "checkpoint": None if args.checkpoint is None else str(args.checkpoint),
+        "threads": args.threads, "seed": args.seed, "steps": args.steps,
+    }
+    doc = build_document(results, meta)
+    write_text_atomic(args.json, json.dumps(doc, indent=1, sort_keys=False) + "\n")
+    if args.markdown:
+        write_text_atomic(args.markdown, markdown(doc))
+    if args.figures:
+        from evaluation.figures import benchmark_figure, pick_queries
+
+        picks = pick_queries(bench, args.figure_queries, args.seed)
+        for name in args.figure_methods:
+            if name in results:
+                path = Path(args.figures) / f"{bench.protocol}_{bench.boxes}_{name}.png"
+                benchmark_figure(path, bench, results[name]["_top5"], picks,
+                                 f"{results[name]['label']} - {bench.protocol} classes, {bench.boxes} boxes")
+                print(f"figure: {path}", file=sys.stderr)
+    best = max(results, key=lambda n: results[n]["metrics"]["top1"])
+    print(f"evaluate: {len(results)} methods on {bench.num_queries} queries in "
+          f"{time.perf_counter() - t0:.0f} s; best top1 {results[best]['metrics']['top1']:.3f} ({best}); "
+          f"wrote {args.json}")
+    return 0
+
+
+def run_realcheck(args: argparse.Namespace) -> int:
+    """Runs the real-data check (evaluation.realcheck)."""
+    from evaluation.realcheck import run_cli
+
+    return run_cli(args)

@@ -1,0 +1,232 @@
+"""A check on real data: retrieval for the instances of the real ScanNet scene0000_00.
+
+For every annotated instance of the scene (``readers.scannet.read_scene``, axis-aligned with
+the scene's ``axisAlignment`` — absent from the shipped ``scene0000_00.txt``, so it is read at
+run time from ``realdata/SOURCES.md``) whose ScanNet label maps to a category of the CAD
+database, the crop in its up-aligned box is voxelised exactly as the synthetic crops are
+(``geometry.crop_mesh_points`` + ``geometry.voxelize_points``), embedded with the checkpoint
+and searched in the default database plus the 6 real ShapeNet models of ``realdata``.
+
+ScanNet raw labels map to ShapeNet synsets through the ``ShapeNetCore55`` / ``synsetoffset``
+columns of ``scannetv2-labels.combined.tsv`` (read at run time); instances without a synset, or
+whose synset has no CAD in the database, are listed but not scored. Reported: the category
+agreement of the top-1 retrieval with the mapped ScanNet label (and within the top 5), how
+often a real ShapeNet model is retrieved, and pictures (query crop, top-5 CADs).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCENE = "scene0000_00"
+CROP_DENSITY = 2.0  # surface samples per voxel face, as the scan simulator's crops
+
+
+def default_realdata() -> Path:
+    """Returns ``../shared/realdata`` from the repository root."""
+    return Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+
+
+def axis_alignment_from_sources(path: Path) -> np.ndarray:
+    """Returns the (4, 4) axisAlignment of scene0000_00 quoted in ``SOURCES.md``.
+
+    Raises ``ValueError`` when the file has no 16-number matrix after the word axisAlignment.
+    """
+    text = Path(path).read_text(encoding="utf-8")
+    num = r"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?"
+    for match in re.finditer(r"axisAlignment", text):
+        found = re.search(rf"`((?:{num}\s+){{15}}{num})`", text[match.end():])
+        if found:
+            return np.array([float(v) for v in found.group(1).split()]).reshape(4, 4)
+    raise ValueError(f"{path}: no axisAlignment matrix (16 numbers in backquotes) found")
+
+
+def read_label_map(tsv: Path) -> dict[str, str]:
+    """Returns {ScanNet raw label: ShapeNet synset (8 digits)} from scannetv2-labels.combined.tsv."""
+    out: dict[str, str] = {}
+    with open(tsv, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f, delimiter="\t"):
+            offset = (row.get("synsetoffset") or "").strip()
+            if offset.isdigit():
+                out[row["raw_category"].strip()] = offset.zfill(8)
+    return out
+
+
+def map_label(label: str, labels: dict[str, str]) -> str | None:
+    """Returns the synset of a raw label; falls back to a spelling without spaces ("trashcan").
+
+    >>> map_label("trashcan", {"trash can": "02747177"})
+    '02747177'
+    """
+    if label in labels:
+        return labels[label]
+    squash = {k.replace(" ", "").lower(): v for k, v in labels.items()}
+    return squash.get(label.replace(" ", "").lower())
+
+
+@dataclass
+class RealQuery:
+    """One scene instance prepared for retrieval: label, mapped synset (or None), grid, scale."""
+
+    object_id: int
+    label: str
+    synset: str | None
+    occupancy: np.ndarray
+    scale: np.ndarray
+    points: int
+
+
+def scene_queries(realdata: Path, resolution: int = 32) -> tuple[list[RealQuery], dict]:
+    """Returns the prepared instances of scene0000_00 and facts about the scene."""
+    from geometry import GridSpec, crop_mesh_points, voxelize_points
+    from readers.scannet import read_scene
+
+    scene_dir = realdata / "scannet" / SCENE
+    align = axis_alignment_from_sources(realdata / "SOURCES.md")
+    scene = _read_scene(read_scene, scene_dir, align)
+    labels = read_label_map(realdata / "scannet" / "meta" / "scannetv2-labels.combined.tsv")
+    spec = GridSpec(resolution=resolution)
+    mesh = _Mesh(np.asarray(scene.vertices), np.asarray(scene.faces))
+    out = []
+    for inst in scene.instances:
+        label = str(_field(inst, "label", "raw_label", "category"))
+        box = _field(inst, "box")
+        pts = crop_mesh_points(mesh, box, spec, density=CROP_DENSITY, seed=0)
+        grid = voxelize_points(pts, box.extents, spec)
+        out.append(RealQuery(
+            object_id=int(_field(inst, "object_id", "id", "instance_id")), label=label,
+            synset=map_label(label, labels), occupancy=np.asarray(grid.occupancy, dtype=bool),
+            scale=np.asarray(grid.scale, dtype=np.float32), points=len(pts),
+        ))
+    return out, {"scene": SCENE, "axis_alignment": align.tolist(), "instances": len(out)}
+
+
+class _Mesh:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        self.vertices, self.faces = vertices, faces
+
+
+def _field(obj, *names):
+    for name in names:
+        if isinstance(obj, dict) and name in obj:
+            return obj[name]
+        if hasattr(obj, name):
+            return getattr(obj, name)
+    raise ValueError(f"scene instance has none of the fields {names}")
+
+
+def _read_scene(read_scene, scene_dir: Path, align: np.ndarray):
+    """Calls ``read_scene`` with the axis alignment, whatever its keyword is called."""
+    import inspect
+
+    params = inspect.signature(read_scene).parameters
+    for name in ("axis_alignment", "alignment", "axis_align"):
+        if name in params:
+            return read_scene(scene_dir, **{name: align})
+    return read_scene(scene_dir)
+
+
+def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
+              figures: Path | None = None) -> dict:
+    """Returns the real-data report (and writes the pictures when ``figures`` is set)."""
+    from model.checkpoint import load_checkpoint
+    from model.data import load_cad_database
+    from model.encoder import embed_numpy
+
+    if not (realdata / "scannet" / SCENE).is_dir():
+        raise ValueError(f"real data missing: {realdata / 'scannet' / SCENE}")
+    loaded = load_checkpoint(checkpoint)
+    res = loaded.encoder.config.resolution
+    voxels = voxel_cache
+    main = load_cad_database(cads_dir, voxels, resolution=res)
+    real = load_cad_database(realdata / "shapenet-v2", voxels, resolution=res)
+    ids = list(main.ids) + [f"real:{i}" for i in real.ids]
+    cats = np.concatenate([main.categories, real.categories])
+    occ = np.concatenate([main.occupancy, real.occupancy])
+    scale = np.concatenate([main.scale, real.scale])
+    queries, facts = scene_queries(realdata, res)
+    known = set(cats.tolist())
+    scored = [q for q in queries if q.synset in known and q.points > 0]
+    cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
+    q_occ = np.stack([q.occupancy for q in queries])
+    q_emb = embed_numpy(loaded.encoder, q_occ, np.stack([q.scale for q in queries]), device="cpu")
+    top5 = np.argsort(-(q_emb @ cad_emb.T), axis=1, kind="stable")[:, :5]  # (N, 5)
+    rows = []
+    for i, q in enumerate(queries):
+        rows.append({
+            "object_id": q.object_id, "label": q.label, "synset": q.synset,
+            "scored": q in scored, "points": q.points,
+            "top5": [ids[j] for j in top5[i]], "top5_synsets": [str(cats[j]) for j in top5[i]],
+        })
+    hits1 = [r["top5_synsets"][0] == r["synset"] for r in rows if r["scored"]]
+    hits5 = [r["synset"] in r["top5_synsets"] for r in rows if r["scored"]]
+    real_hits = sum(any(t.startswith("real:") for t in r["top5"]) for r in rows)
+    report = {
+        **facts, "checkpoint": str(checkpoint), "cads": str(cads_dir), "database_cads": len(ids),
+        "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
+        "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
+        "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
+        "queries_with_a_real_shapenet_model_in_top5": int(real_hits),
+        "instances": rows,
+    }
+    if figures is not None:
+        from evaluation.figures import retrieval_figure
+        from evaluation.report import category_names
+
+        names = category_names(sorted(known | {q.synset for q in scored}))
+        pics = []
+        for i, q in enumerate(queries):
+            if q not in scored:
+                continue
+            retrieved = [(occ[j], scale[j], ("real " if ids[j].startswith("real:") else "") + names.get(str(cats[j]), str(cats[j])),
+                          bool(cats[j] == q.synset)) for j in top5[i]]
+            pics.append({"query": (q.occupancy, q.scale), "query_label": f"{q.label} #{q.object_id}",
+                         "retrieved": retrieved, "gt": None})
+        for start in range(0, len(pics), 8):
+            path = Path(figures) / f"real_{SCENE}_{start // 8}.png"
+            retrieval_figure(path, pics[start:start + 8],
+                             f"ScanNet {SCENE}: top-5 retrievals (green: category agrees with the ScanNet label)")
+            report.setdefault("figures", []).append(str(path))
+    return report
+
+
+def markdown(report: dict) -> str:
+    """Returns a markdown summary of the real-data check."""
+    a1, a5 = report["category_agreement_top1"], report["category_agreement_top5"]
+    lines = [
+        f"## Real-data check: ScanNet {report['scene']}", "",
+        f"{report['instances'] if isinstance(report['instances'], int) else len(report['instances'])} instances, "
+        f"{report['scored_instances']} with a ScanNet label that maps to a database category; database "
+        f"{report['database_cads']} CADs ({report['real_shapenet_cads']} real ShapeNet).", "",
+        f"Category agreement of the top-1 retrieval with the ScanNet label: "
+        f"{'-' if a1 is None else f'{a1:.2f}'}; within the top 5: {'-' if a5 is None else f'{a5:.2f}'}.", "",
+        "| id | ScanNet label | top-1 | top-1 category | agrees |", "|---|---|---|---|---|",
+    ]
+    for r in report["instances"]:
+        if r["scored"]:
+            lines.append(f"| {r['object_id']} | {r['label']} | {r['top5'][0]} | {r['top5_synsets'][0]} | "
+                         f"{'yes' if r['top5_synsets'][0] == r['synset'] else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_cli(args) -> int:
+    """`cadret evaluate-real`: runs the check and writes JSON (+ markdown, pictures)."""
+    from evaluation.report import write_text_atomic
+
+    realdata = args.realdata or default_realdata()
+    report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures)
+    report["instances_count"] = len(report["instances"])
+    write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
+    if args.markdown:
+        write_text_atomic(args.markdown, markdown(report))
+    a1 = report["category_agreement_top1"]
+    print(f"evaluate-real: {report['scored_instances']} scored instances, top-1 category agreement "
+          f"{'-' if a1 is None else f'{a1:.2f}'}; wrote {args.json}", file=sys.stdout)
+    return 0

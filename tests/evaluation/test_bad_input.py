@@ -1,0 +1,73 @@
+"""`cadret evaluate` refuses bad input with a clear error before any work."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from cadret.cli import main
+
+
+def _run(capsys, *argv):
+    code = main(["evaluate", *map(str, argv)])
+    return code, capsys.readouterr().err
+
+
+def _checkpoint(path, resolution):
+    """A real (untrained) checkpoint of the fast encoder at another grid size."""
+    import torch
+
+    from model.checkpoint import save_checkpoint
+    from model.encoder import Encoder, EncoderConfig
+
+    torch.manual_seed(0)
+    save_checkpoint(path, Encoder(EncoderConfig("fast", resolution=resolution)), {"test": True})
+    return path
+
+
+def test_checkpoint_for_another_grid_size(tiny_benchmark, tmp_path, capsys):
+    cads, scans = tiny_benchmark
+    ckpt = _checkpoint(tmp_path / "ckpt16", 16)
+    code, err = _run(capsys, "--checkpoint", ckpt, "--cads", cads, "--scans", scans,
+                     "--json", tmp_path / "out.json", "--cache", tmp_path / "cache")
+    assert code == 2
+    assert "trained for 16^3 grids" in err and "32^3" in err
+    assert not (tmp_path / "out.json").exists()
+    assert not (tmp_path / "cache").exists()  # nothing voxelised, nothing trained
+
+
+def test_cad_folder_missing_ground_truth_models(tiny_benchmark, tmp_path, capsys):
+    cads, scans = tiny_benchmark
+    partial = tmp_path / "cads"
+    shutil.copytree(cads, partial)
+    shutil.rmtree(partial / "03001627" / "box00")
+    code, err = _run(capsys, "--cads", partial, "--scans", scans, "--methods", "random",
+                     "--json", tmp_path / "out.json", "--cache", tmp_path / "cache")
+    assert code == 2
+    assert "misses 1 annotated ground-truth CAD" in err and "03001627/box00" in err
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--protocol", "unseen"], "does not match"),
+        (["--boxes", "predicted"], "does not match"),
+        (["--methods", "nonsense"], "unknown ['nonsense']"),
+        (["--methods", "ours"], "needs `--checkpoint`"),
+        (["--steps", "0"], "`--steps` must be >= 1"),
+    ],
+)
+def test_other_bad_arguments(tiny_benchmark, tmp_path, capsys, extra, message):
+    cads, scans = tiny_benchmark
+    code, err = _run(capsys, "--cads", cads, "--scans", scans, "--json", tmp_path / "o.json",
+                     "--cache", tmp_path / "cache", *extra)
+    assert code == 2 and message in err
+    assert not (tmp_path / "cache").exists()
+
+
+def test_missing_scans_folder(tmp_path, capsys):
+    code, err = _run(capsys, "--cads", tmp_path, "--scans", tmp_path / "nope", "--methods", "random",
+                     "--json", tmp_path / "o.json")
+    assert code == 2 and "is not a folder" in err

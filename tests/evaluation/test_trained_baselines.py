@@ -1,0 +1,58 @@
+"""Trained baselines on the tiny benchmark: they train, cache, and only one reads train GT."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from evaluation.baselines.base import Context
+from evaluation.benchmark import check_inputs, load_benchmark
+from evaluation.runner import run
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def setup(tiny_benchmark, tmp_path_factory):
+    from model.checkpoint import save_checkpoint
+    from model.encoder import Encoder, EncoderConfig
+
+    cads, scans = tiny_benchmark
+    root = tmp_path_factory.mktemp("trained")
+    torch.manual_seed(0)
+    ckpt = root / "ckpt"
+    save_checkpoint(ckpt, Encoder(EncoderConfig("fast")), {"objective": "untrained"})
+    bench = load_benchmark(check_inputs(cads, scans), root / "cache")
+    return bench, Context(seed=0, cache_dir=root / "cache", checkpoint=ckpt, steps=2, train_batch=16), root
+
+
+def test_train_cache_and_rerun(setup):
+    bench, ctx, _ = setup
+    names = ["cnn_class", "supervised_triplet", "topk1", "ours"]
+    first = run(bench, names, ctx, log=lambda _: None)
+    assert first["cnn_class"]["train_seconds"] > 0
+    assert first["ours"]["train_seconds"] == 0  # the checkpoint under evaluation is not trained here
+    second = run(bench, names[:3], ctx, log=lambda _: None)
+    for name in names[:3]:
+        assert second[name]["train_seconds"] == 0.0, name  # loaded from the cache
+        assert second[name]["metrics"] == first[name]["metrics"]
+        assert (second[name]["_top5"] == first[name]["_top5"]).all()
+
+
+def test_only_the_supervised_baseline_needs_train_ground_truth(setup, tmp_path):
+    bench, ctx, _ = setup
+    scans = tmp_path / "scans"
+    shutil.copytree(bench.scans_dir, scans)
+    gt = json.loads((scans / "evaluation.json").read_text())
+    gt["objects"] = {k: v for k, v in gt["objects"].items() if v["split"] != "train"}
+    (scans / "evaluation.json").write_text(json.dumps(gt))
+    b2 = load_benchmark(check_inputs(bench.cads_dir, scans), ctx.cache_dir)
+    ctx2 = Context(seed=1, cache_dir=tmp_path / "cache", steps=2, train_batch=16)
+    out = run(b2, ["cnn_class", "topk1"], ctx2, log=lambda _: None)  # no train GT needed
+    assert np.isfinite(out["topk1"]["metrics"]["mrr"])
+    with pytest.raises(ValueError, match="have no ground truth"):
+        run(b2, ["supervised_triplet"], ctx2, log=lambda _: None)
