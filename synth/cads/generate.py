@@ -150,10 +150,9 @@ def _run(tasks: list, workers: int, progress: bool) -> list[dict]:
             if bar:
                 bar.update()
     else:
-        import multiprocessing as mp
+        from synth.pool import worker_pool
 
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with ctx.Pool(workers) as pool:
+        with worker_pool(workers) as pool:
             for e in pool.imap_unordered(_write_model, tasks, chunksize=16):
                 entries.append(e)
                 if bar:

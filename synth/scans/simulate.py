@@ -15,7 +15,6 @@ end, so an interrupted run never leaves a folder with a manifest.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import shutil
 import time
@@ -25,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.pool import worker_pool
 from synth.scans.annotate import SCALE_TAU, TOP_K, rank_ground_truth, similarity_matrix
 from synth.scans.output import sha256_file, write_json, write_npz
 from synth.scans.presets import (
@@ -112,8 +112,7 @@ def _pool_map(fn: Callable, items: list, workers: int, label: str, progress: boo
                 if bar:
                     bar.update()
         else:
-            ctx = mp.get_context("fork")
-            with ctx.Pool(workers, initializer=_worker_init) as pool:
+            with worker_pool(workers) as pool:
                 for res in pool.imap(fn, items, chunksize=1):
                     yield res
                     if bar:
@@ -121,11 +120,6 @@ def _pool_map(fn: Callable, items: list, workers: int, label: str, progress: boo
     finally:
         if bar:
             bar.close()
-
-
-def _worker_init() -> None:
-    # one BLAS thread per worker: the processes already use the cores
-    os.environ["OMP_NUM_THREADS"] = "1"
 
 
 def _trs_for(box_center, box_extents, box_rotation, cad_center, cad_extents) -> dict:

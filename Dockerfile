@@ -1,0 +1,110 @@
+# cadret retrieval service: CPU-only image (CPU torch 2.13.0, faiss-cpu), non-root.
+#
+# Normal Docker host (base image from a registry, CPU torch from the PyTorch CPU index):
+#   docker build --build-arg BASE_IMAGE=python:3.11-slim-bookworm -t cadret:latest .
+#   (or simply: docker compose up --build; see docs/DEPLOY.md)
+# Hosts without registries for base images (the project's build machines):
+#   scripts/container_check.sh   # builds localhost/cadret-base:bookworm from Debian packages
+#
+# Build arguments:
+#   BASE_IMAGE       any Debian bookworm image with python3.11 and `python3 -m venv`
+#   TORCH_SPEC       pip requirement for torch; the CPU build, never the CUDA one from PyPI
+#   TORCH_INDEX_URL  where TORCH_SPEC is found (the PyTorch CPU wheel index)
+#   TORCH_WHEEL_DIR  optional folder, visible during the build (podman build -v DIR:DIR:ro),
+#                    holding the torch wheel; searched before TORCH_INDEX_URL
+#   EXTRAS           optional-dependency groups of pyproject.toml to install
+# Optional build secret `cacert` (a CA bundle for pip, e.g. behind a TLS-inspecting proxy):
+#   podman build --secret id=cacert,src=/etc/ssl/certs/ca-certificates.crt ...
+
+ARG BASE_IMAGE=localhost/cadret-base:bookworm
+
+# ---------------------------------------------------------------- build: the virtual env
+FROM ${BASE_IMAGE} AS build
+
+ARG TORCH_SPEC="torch==2.13.0+cpu"
+ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
+ARG TORCH_WHEEL_DIR=
+ARG EXTRAS=service
+
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DEFAULT_TIMEOUT=180
+
+RUN python3 -m venv /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+
+# torch first and alone (the largest layer, rebuilt only when TORCH_SPEC changes), so that
+# the `torch>=2.3,<3` range of pyproject.toml is already satisfied and pulls nothing bigger
+RUN --mount=type=secret,id=cacert \
+    set -eu; \
+    if [ -s /run/secrets/cacert ]; then export PIP_CERT=/run/secrets/cacert; fi; \
+    if [ -n "$TORCH_WHEEL_DIR" ]; then set -- --find-links "$TORCH_WHEEL_DIR"; \
+    else set -- --extra-index-url "$TORCH_INDEX_URL"; fi; \
+    pip install "$@" "$TORCH_SPEC"; \
+    python -c "import torch; assert not torch.version.cuda, torch.version.cuda; print('torch', torch.__version__)"
+
+# the remaining dependencies, read from pyproject.toml alone (a code change keeps this layer)
+COPY pyproject.toml /src/pyproject.toml
+RUN --mount=type=secret,id=cacert \
+    set -eu; \
+    if [ -s /run/secrets/cacert ]; then export PIP_CERT=/run/secrets/cacert; fi; \
+    python -c "import sys, tomllib; p = tomllib.load(open('/src/pyproject.toml', 'rb'))['project']; \
+groups = [g for g in sys.argv[1].split(',') if g]; \
+print('\n'.join(p['dependencies'] + [r for g in groups for r in p['optional-dependencies'][g]]))" \
+        "$EXTRAS" > /tmp/requirements.txt; \
+    cat /tmp/requirements.txt; \
+    pip install "setuptools>=68" wheel -r /tmp/requirements.txt; \
+    python -c "import torch; assert not torch.version.cuda, 'a CUDA torch replaced the CPU one'"
+
+# the project itself (.dockerignore keeps only the packages, pyproject.toml and README.md);
+# torch's headers, CMake files, C++ test executables and protoc serve only C++ builds and
+# torch's own tests (about 150 MB). The bytecode stays, compiled here: the service user
+# cannot write it, and compiling torch, scipy and fastapi at every start costs seconds.
+COPY . /src
+RUN set -eu; \
+    pip install --no-deps --no-build-isolation /src; \
+    torch_dir="$(python -c 'import os, torch; print(os.path.dirname(torch.__file__))')"; \
+    rm -rf "$torch_dir/include" "$torch_dir/share/cmake" "$torch_dir/test" \
+           "$torch_dir"/bin/*Test "$torch_dir"/bin/test_* "$torch_dir"/bin/protoc*; \
+    python -m compileall -q -j 0 /opt/venv/lib > /dev/null || true; \
+    cadret --help > /dev/null
+
+# ---------------------------------------------------------------- runtime
+FROM ${BASE_IMAGE} AS runtime
+
+LABEL org.opencontainers.image.title="cadret" \
+      org.opencontainers.image.description="CAD retrieval for 3D scans: FAISS-backed HTTP service (CPU)" \
+      org.opencontainers.image.licenses="MIT"
+
+# a fixed uid/gid, so that volume ownership is predictable across hosts
+RUN groupadd --gid 10001 cadret \
+    && useradd --uid 10001 --gid cadret --home-dir /var/lib/cadret \
+               --no-create-home --shell /usr/sbin/nologin cadret \
+    && mkdir -p /var/lib/cadret \
+    && chown cadret:cadret /var/lib/cadret
+
+COPY --from=build /opt/venv /opt/venv
+# the shipped checkpoint, inside the image (read-only for the service user)
+COPY checkpoints/default /opt/cadret/checkpoints/default
+
+# CADRET_CACHE_DIR holds the generated default database, the voxel and embedding caches and
+# the persisted index: a volume, so that a restart is a warm start
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    CADRET_CHECKPOINT=/opt/cadret/checkpoints/default \
+    CADRET_CACHE_DIR=/var/lib/cadret \
+    CADRET_HOST=0.0.0.0 \
+    CADRET_PORT=8000
+
+VOLUME ["/var/lib/cadret"]
+WORKDIR /var/lib/cadret
+USER cadret:cadret
+EXPOSE 8000
+
+# ready = an index is loaded; the first start generates the database and builds the index
+# (minutes), hence the long start period; urllib raises on any non-2xx answer
+HEALTHCHECK --interval=30s --timeout=5s --start-period=15m --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/health/ready' % os.environ.get('CADRET_PORT', '8000'), timeout=4)"]
+
+CMD ["cadret", "serve"]

@@ -1,0 +1,53 @@
+# cadret retrieval service. On a normal Docker host:
+#   docker compose up --build -d        # first start: database + index, a few minutes
+#   curl -fsS localhost:8000/health/ready
+# Settings: every CADRET_* variable below; see docs/DEPLOY.md for the full list.
+services:
+  cadret:
+    build:
+      context: .
+      args:
+        # a registry base image on a normal host; scripts/container_check.sh builds
+        # localhost/cadret-base:bookworm from Debian packages where none is reachable
+        BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim-bookworm}
+    image: ${CADRET_IMAGE:-cadret:latest}
+    restart: unless-stopped
+    ports:
+      - "${CADRET_PUBLISH:-8000}:8000"
+    environment:
+      # fixed by the image's layout (the volume and the shipped checkpoint)
+      CADRET_HOST: 0.0.0.0
+      CADRET_PORT: "8000"
+      CADRET_CACHE_DIR: /var/lib/cadret
+      CADRET_CHECKPOINT: ${CADRET_CHECKPOINT:-/opt/cadret/checkpoints/default}
+      # pin the thread pools to the CPUs given to the container (see `cpus` below)
+      CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-2}
+      CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
+      CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}
+      CADRET_LOG_LEVEL: ${CADRET_LOG_LEVEL:-info}
+      # passed through only when set in the shell or in .env (unset = the service default):
+      #   CADRET_ADMIN_TOKEN   unset: admin endpoints disabled
+      #   CADRET_CAD_ROOT      unset: the embedded 3,049-model synthetic database
+      #   CADRET_ALLOWED_ROOTS folders an admin rebuild may read (e.g. /data)
+      CADRET_ADMIN_TOKEN:
+      CADRET_CAD_ROOT:
+      CADRET_ALLOWED_ROOTS:
+    volumes:
+      # generated default database, voxel and embedding caches, persisted index
+      - cadret-data:/var/lib/cadret
+      # a real CAD folder, read-only; then set CADRET_CAD_ROOT=/data/cads
+      # - /srv/shapenet/ShapeNetCore.v2:/data/cads:ro
+    healthcheck:
+      # CMD-SHELL: the exec form is mangled by podman-compose 1.0
+      test: ["CMD-SHELL", "python -c \"import urllib.request as u; u.urlopen('http://127.0.0.1:8000/health/ready', timeout=4)\""]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+      # the first start generates the database and builds the index before it is ready
+      start_period: 15m
+    stop_grace_period: 30s
+    cpus: ${CADRET_CPUS:-2}
+    mem_limit: ${CADRET_MEMORY:-4g}
+
+volumes:
+  cadret-data:
