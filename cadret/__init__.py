@@ -1,3 +1,3 @@
-"""cadret: weakly-supervised CAD retrieval for 3D scans (command-line entry point)."""
+"""cadret: weakly-supervised CAD retrieval for 3D scans (CLI, shared file utilities)."""
 
 __version__ = "0.1.0"

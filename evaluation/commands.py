@@ -103,10 +103,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     import sys
     import time
 
+    from cadret.atomic import write_text_atomic
     from evaluation.baselines.base import Context
     from evaluation.baselines.learned import check_checkpoint
     from evaluation.benchmark import check_inputs, load_benchmark, subset_queries
-    from evaluation.report import build_document, markdown, write_text_atomic
+    from evaluation.report import build_document, markdown
     from evaluation.runner import resolve_methods, run
 
     if args.train_subset < 0:

@@ -218,7 +218,7 @@ def markdown(report: dict) -> str:
 
 def run_cli(args) -> int:
     """`cadret evaluate-real`: runs the check and writes JSON (+ markdown, pictures)."""
-    from evaluation.report import write_text_atomic
+    from cadret.atomic import write_text_atomic
 
     realdata = args.realdata or default_realdata()
     report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures)

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from evaluation.metrics import METRIC_KEYS
@@ -71,22 +69,6 @@ def build_document(results: dict, meta: dict) -> dict:
     """Returns the JSON document of a run (``runner.run`` results + metadata)."""
     methods = {name: {k: v for k, v in r.items() if not k.startswith("_")} for name, r in results.items()}
     return {**meta, "methods": methods, "speed": speed_summary(methods)}
-
-
-def write_text_atomic(path: Path | str, text: str) -> None:
-    """Writes a text file atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _fmt(v: float | None) -> str:

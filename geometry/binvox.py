@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geometry.atomic import atomic_write
+from cadret.atomic import atomic_write
 
 
 class BinvoxError(ValueError):

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from geometry.atomic import atomic_write
+    from cadret.atomic import atomic_write
     from geometry.grid import GridSpec
     from geometry.mesh import MeshLoadError, load_mesh
     from geometry.points import POINT_SUFFIXES, PointLoadError, load_points

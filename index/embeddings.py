@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from index.atomic import write_bytes_atomic
+from cadret.atomic import write_bytes_atomic
 
 
 class EmbeddingCache:

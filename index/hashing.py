@@ -8,7 +8,7 @@ import os
 import threading
 from pathlib import Path
 
-from index.atomic import write_text_atomic
+from cadret.atomic import write_text_atomic
 
 _CHUNK = 1 << 20
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from index.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
+from cadret.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
 from index.faiss_index import CadIndex, CadRecord
 
 STORE_FORMAT = 1

@@ -28,6 +28,7 @@ from typing import Any
 
 import torch
 
+from cadret.atomic import SHARED, fsync_dir, write_bytes_atomic
 from model.encoder import Encoder, EncoderConfig
 
 __all__ = [
@@ -68,21 +69,6 @@ def content_hash(config: EncoderConfig, weights: bytes) -> str:
     return digest.hexdigest()
 
 
-def _write_synced(path: Path, data: bytes) -> None:
-    with open(path, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def save_checkpoint(
     directory: str | os.PathLike[str], encoder: Encoder, record: dict[str, Any] | None = None
 ) -> str:
@@ -121,17 +107,17 @@ def save_checkpoint(
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
-        _write_synced(tmp / WEIGHTS_FILE, weights)
-        _write_synced(tmp / RECORD_FILE, record_bytes)
-        _write_synced(tmp / CONFIG_FILE, config_bytes)
-        _fsync_dir(tmp)
+        # SHARED: plain-file permissions (umask applies); each write also syncs `tmp`
+        write_bytes_atomic(tmp / WEIGHTS_FILE, weights, permissions=SHARED)
+        write_bytes_atomic(tmp / RECORD_FILE, record_bytes, permissions=SHARED)
+        write_bytes_atomic(tmp / CONFIG_FILE, config_bytes, permissions=SHARED)
         old = None
         if target.exists():
             # a directory cannot be renamed over a non-empty one: move the old one aside first
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
             os.replace(target, old / target.name)
         os.replace(tmp, target)
-        _fsync_dir(target.parent)
+        fsync_dir(target.parent)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:

@@ -281,7 +281,7 @@ def plot_curves(history: Mapping[str, list], path: Path | str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from index.atomic import write_bytes_atomic
+    from cadret.atomic import write_bytes_atomic
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     loss = np.asarray(history.get("loss", []), dtype=np.float64)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from geometry.atomic import atomic_write
+from cadret.atomic import atomic_write
 from geometry.box import OrientedBox
 from geometry.grid import VoxelGrid
 

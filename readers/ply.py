@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geometry.atomic import atomic_write
+from cadret.atomic import atomic_write
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",

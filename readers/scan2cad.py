@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from geometry.atomic import atomic_write
+from cadret.atomic import atomic_write
 from geometry.box import OrientedBox, quaternion_to_matrix
 from geometry.crop import crop_points
 from geometry.grid import DEFAULT_GRID, GridSpec, VoxelGrid

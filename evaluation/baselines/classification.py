@@ -15,11 +15,9 @@ from evaluation.baselines.base import MethodResult
 from evaluation.baselines.training import (
     FAST_ARCH,
     as_tensors,
-    cached_encoder,
-    embed_and_score,
-    file_digest,
-    ids_digest,
+    key_parts,
     random_shift,
+    trained_result,
 )
 
 NAME = "cnn_class"
@@ -60,16 +58,8 @@ def _train(benchmark, context, train):
 def score(benchmark, context) -> MethodResult:
     """Trains (or loads from the cache) the classifier and retrieves with its features."""
     train = benchmark.load_split("train")
-    key = {
-        "method": NAME, "arch": FAST_ARCH, "steps": context.steps, "batch": context.train_batch,
-        "seed": context.seed, "lr": LEARNING_RATE, "train_crops": file_digest(benchmark.train_crop_file),
-        "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution,
-    }
-    encoder, seconds, folder = cached_encoder(
-        context.cache_dir, NAME, key, lambda: _train(benchmark, context, train), context.retrain
-    )
-    result = embed_and_score(encoder, benchmark, context)
-    result.train_seconds = seconds
-    result.notes = {"checkpoint": str(folder), "supervision": "category labels", "train_objects": len(train)}
-    return result
+    key = key_parts(NAME, benchmark, context, steps=context.steps, batch=context.train_batch,
+                    lr=LEARNING_RATE)
+    notes = {"supervision": "category labels", "train_objects": len(train)}
+    return trained_result(benchmark, context, NAME, key, lambda: _train(benchmark, context, train), notes)
 

@@ -17,11 +17,10 @@ from evaluation.baselines.base import MethodResult
 from evaluation.baselines.training import (
     FAST_ARCH,
     as_tensors,
-    cached_encoder,
-    embed_and_score,
     file_digest,
-    ids_digest,
+    key_parts,
     random_shift,
+    trained_result,
 )
 
 NAME = "supervised_triplet"
@@ -92,17 +91,9 @@ def _train(benchmark, context, train):
 def score(benchmark, context) -> MethodResult:
     """Trains (or loads from the cache) the supervised embedding and retrieves with it."""
     train = benchmark.load_split("train")
-    key = {
-        "method": NAME, "arch": FAST_ARCH, "steps": context.steps, "batch": context.train_batch,
-        "seed": context.seed, "lr": LEARNING_RATE, "margin": MARGIN,
-        "train_crops": file_digest(benchmark.train_crop_file),
-        "ground_truth": file_digest(benchmark.scans_dir / "evaluation.json"),
-        "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution,
-    }
-    encoder, seconds, folder = cached_encoder(
-        context.cache_dir, NAME, key, lambda: _train(benchmark, context, train), context.retrain
+    key = key_parts(
+        NAME, benchmark, context, steps=context.steps, batch=context.train_batch, lr=LEARNING_RATE,
+        margin=MARGIN, ground_truth=file_digest(benchmark.scans_dir / "evaluation.json"),
     )
-    result = embed_and_score(encoder, benchmark, context)
-    result.train_seconds = seconds
-    result.notes = {"checkpoint": str(folder), "supervision": "train-split scan-CAD associations"}
-    return result
+    notes = {"supervision": "train-split scan-CAD associations"}
+    return trained_result(benchmark, context, NAME, key, lambda: _train(benchmark, context, train), notes)

@@ -61,6 +61,34 @@ def cached_encoder(
     return encoder, seconds, folder
 
 
+def key_parts(name: str, benchmark, context, **parts) -> dict:
+    """Returns the cache-key parts every trained baseline shares, updated with ``parts``.
+
+    Shared: the method name, the architecture, the seed and the inputs the weights depend on
+    (training crop file, CAD ids, grid resolution); ``parts`` adds the method's own settings.
+    """
+    return {
+        "method": name, "arch": FAST_ARCH, "seed": context.seed,
+        "train_crops": file_digest(benchmark.train_crop_file),
+        "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution, **parts,
+    }
+
+
+def trained_result(
+    benchmark, context, name: str, key: dict, train: Callable[[], object], notes: dict
+) -> MethodResult:
+    """Returns the retrieval result of an encoder trained by ``train()`` or loaded from the cache.
+
+    The result carries the training time (0 when cached) and ``notes`` after the checkpoint
+    folder.
+    """
+    encoder, seconds, folder = cached_encoder(context.cache_dir, name, key, train, context.retrain)
+    result = embed_and_score(encoder, benchmark, context)
+    result.train_seconds = seconds
+    result.notes = {"checkpoint": str(folder), **notes}
+    return result
+
+
 def random_shift(batch: np.ndarray, rng: np.random.Generator, max_shift: int = 2) -> np.ndarray:
     """Returns (B, R, R, R) grids shifted by one random offset in [-2, 2]^3 voxels (whole batch).
 

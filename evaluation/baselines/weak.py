@@ -16,10 +16,10 @@ import math
 from evaluation.baselines.base import MethodResult
 from evaluation.baselines.training import (
     FAST_ARCH,
-    cached_encoder,
-    embed_and_score,
     file_digest,
     ids_digest,
+    key_parts,
+    trained_result,
 )
 
 _PROXY_MEMO: dict[str, dict] = {}
@@ -85,12 +85,8 @@ def score_objective(benchmark, context, objective: str, name: str) -> MethodResu
         batch_size=batch, epochs=epochs, seed=context.seed, device="cpu", objective=objective,
         threads=context.threads, val_every=epochs,
     )
-    key = {
-        "method": name, "objective": objective, "arch": FAST_ARCH, "epochs": epochs, "batch": batch,
-        "seed": context.seed, "train_crops": file_digest(benchmark.train_crop_file),
-        "train_subset": len(scans),
-        "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution,
-    }
+    key = key_parts(name, benchmark, context, objective=objective, epochs=epochs, batch=batch,
+                    train_subset=len(scans))
 
     def run():
         database = CadDatabase(
@@ -110,13 +106,9 @@ def score_objective(benchmark, context, objective: str, name: str) -> MethodResu
 
     if epoch_rows is not None:
         key["epoch_rows"] = len(epoch_rows)
-    encoder, seconds, folder = cached_encoder(context.cache_dir, name, key, run, context.retrain)
-    result = embed_and_score(encoder, benchmark, context)
-    result.train_seconds = seconds
-    result.notes = {"checkpoint": str(folder), "objective": objective, "epochs": epochs,
-                    "train_objects": len(scans),
-                    "supervision": "weak (proxy similarity only)"}
-    return result
+    notes = {"objective": objective, "epochs": epochs, "train_objects": len(scans),
+             "supervision": "weak (proxy similarity only)"}
+    return trained_result(benchmark, context, name, key, run, notes)
 
 
 def score_triplet(benchmark, context) -> MethodResult:

@@ -263,7 +263,7 @@ class ProxyCache:
         return blob
 
     def _store(self, name: str, suffix: str, key: dict, blob: bytes, extra: dict) -> None:
-        from index.atomic import write_bytes_atomic, write_text_atomic
+        from cadret.atomic import write_bytes_atomic, write_text_atomic
 
         file = f"{name}{suffix}"
         write_bytes_atomic(self.root / file, blob)

@@ -23,6 +23,7 @@ import shutil
 import time
 from pathlib import Path
 
+from cadret.atomic import SHARED, write_text_atomic
 from synth.cads.categories import CATEGORIES, allocate, resolve
 
 MODEL_FILES = ("model_normalized.obj", "model_normalized.json", "model_normalized.params.json")
@@ -57,15 +58,6 @@ def _write_model(task: tuple[str, int, int, str]) -> dict:
         "numFaces": int(len(m.faces)),
         "obj_sha256": hashlib.sha256(obj).hexdigest(),
     }
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -118,7 +110,9 @@ def generate_database(out: str | os.PathLike, count: int, seed: int = 0,
         ids = [e["id"] for e in entries]
         if len(set(ids)) != len(ids):  # a 128-bit collision would be a bug, not luck
             raise RuntimeError("model ids collide")
-        _write_atomic(staging / "taxonomy.json", json.dumps(taxonomy(counts), indent=1) + "\n")
+        # SHARED: the same permissions as the model files (plain writes, umask applies)
+        text = json.dumps(taxonomy(counts), indent=1) + "\n"
+        write_text_atomic(staging / "taxonomy.json", text, permissions=SHARED)
         catalog = {
             "format": "shapenet-v2",
             "generator": "cadret.synth.cads/1",
@@ -128,7 +122,8 @@ def generate_database(out: str | os.PathLike, count: int, seed: int = 0,
             "categories": {s: {"name": CATEGORIES[s].name, "count": n} for s, n in counts.items()},
             "models": sorted(entries, key=lambda e: e["id"]),
         }
-        _write_atomic(staging / "catalog.json", json.dumps(catalog, indent=1) + "\n")
+        text = json.dumps(catalog, indent=1) + "\n"
+        write_text_atomic(staging / "catalog.json", text, permissions=SHARED)
         _publish(staging, out)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

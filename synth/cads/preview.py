@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cadret.atomic import SHARED, atomic_write
 from synth.cads.parts import rotation
 
 
@@ -140,9 +141,8 @@ def render_sheets(cads: str | os.PathLike, out: str | os.PathLike, per_sheet: in
                      fontsize=10)
         fig.tight_layout()
         path = out if len(wanted) == 1 else out.with_name(f"{out.stem}_{name}.png")
-        tmp = path.with_name(path.name + ".tmp.png")
-        fig.savefig(tmp, dpi=80)
+        with atomic_write(path, "wb", permissions=SHARED) as handle:
+            fig.savefig(handle, format="png", dpi=80)
         plt.close(fig)
-        os.replace(tmp, path)
         paths.append(path)
     return paths

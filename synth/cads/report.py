@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
 import numpy as np
+
+from cadret.atomic import SHARED, write_text_atomic
 
 
 def _features(mesh_path: str) -> dict:
@@ -179,8 +180,5 @@ def run_report(cads: str | os.PathLike, real: str | os.PathLike | None = None,
                       f"box {np.mean([rb['within'][i] for i in chairs]):.3f} / {np.mean([rb['across'][i] for i in chairs]):.3f}, "
                       f"cube {np.mean([rc['within'][i] for i in chairs]):.3f} / {np.mean([rc['across'][i] for i in chairs]):.3f}."]
     if json_out is not None:
-        p = Path(json_out)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(fig, indent=1) + "\n")
-        os.replace(tmp, p)
+        write_text_atomic(json_out, json.dumps(fig, indent=1) + "\n", permissions=SHARED)
     return "\n".join(lines)

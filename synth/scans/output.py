@@ -1,7 +1,7 @@
 """Writers of the real datasets' file formats (ScanNet scenes, Scan2CAD, crop files, JSON).
 
 Every writer is byte-deterministic (fixed zip timestamps, sorted JSON keys where the format
-allows, fixed float formatting) and atomic (`geometry.atomic.atomic_write`).
+allows, fixed float formatting) and atomic (`cadret.atomic.atomic_write`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geometry.atomic import atomic_write
+from cadret.atomic import atomic_write
 
 _PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
                         ("r", "u1"), ("g", "u1"), ("b", "u1"), ("a", "u1")])

@@ -9,18 +9,19 @@ import pytest
 
 from evaluation.realcheck import axis_alignment_from_sources, read_label_map
 
-REALDATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata"
+LABEL_MAP = "scannet/meta/scannetv2-labels.combined.tsv"
 
 
-@pytest.fixture
-def realdata() -> Path:
-    if not (REALDATA / "SOURCES.md").is_file():
-        pytest.skip(f"real data folder absent: {REALDATA}")
-    return REALDATA
+def _real_file(realdata: Path, relative: str) -> Path:
+    """A file of the real sample data (`realdata`, tests/conftest.py); skips when it is missing."""
+    path = realdata / relative
+    if not path.is_file():
+        pytest.skip(f"real data file absent: {path}")
+    return path
 
 
 def test_axis_alignment_of_scene0000(realdata):
-    a = axis_alignment_from_sources(realdata / "SOURCES.md")
+    a = axis_alignment_from_sources(_real_file(realdata, "SOURCES.md"))
     assert a.shape == (4, 4)
     assert a[0, 0] == pytest.approx(0.945519) and a[0, 3] == pytest.approx(-5.384390)
     np.testing.assert_allclose(a[3], [0, 0, 0, 1])
@@ -36,7 +37,7 @@ def test_axis_alignment_missing_is_an_error(tmp_path):
 
 
 def test_label_map(realdata):
-    labels = read_label_map(realdata / "scannet" / "meta" / "scannetv2-labels.combined.tsv")
+    labels = read_label_map(_real_file(realdata, LABEL_MAP))
     assert labels["chair"] == "03001627"
     assert labels["table"] == "04379243"
     assert labels["trash can"] == labels["trash bin"] == "02747177"
@@ -47,6 +48,6 @@ def test_label_map(realdata):
 def test_label_spelling_fallback(realdata):
     from evaluation.realcheck import map_label
 
-    labels = read_label_map(realdata / "scannet" / "meta" / "scannetv2-labels.combined.tsv")
+    labels = read_label_map(_real_file(realdata, LABEL_MAP))
     assert map_label("trashcan", labels) == "02747177"  # scene0000_00 spells it without a space
     assert map_label("stool", labels) is None

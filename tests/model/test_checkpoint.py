@@ -70,6 +70,17 @@ def test_saving_replaces_an_existing_checkpoint_and_leaves_no_temporaries(tmp_pa
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
 
 
+def test_checkpoint_files_have_plain_file_permissions(tmp_path):
+    import stat
+
+    save_checkpoint(tmp_path / "ckpt", _encoder(seed=0), {"v": 1})
+    (tmp_path / "plain").write_bytes(b"")
+    plain = stat.S_IMODE((tmp_path / "plain").stat().st_mode)
+    files = sorted((tmp_path / "ckpt").iterdir())
+    assert [p.name for p in files] == ["config.json", "record.json", "weights.pt"]
+    assert {stat.S_IMODE(p.stat().st_mode) for p in files} == {plain}
+
+
 def test_failed_save_keeps_the_old_checkpoint(tmp_path):
     old = save_checkpoint(tmp_path / "ckpt", _encoder(seed=0), {"v": 1})
     with pytest.raises(ValueError, match="record"):

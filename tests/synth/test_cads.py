@@ -67,6 +67,13 @@ def test_catalog_reader_reads_the_output_unchanged(small_db):
         assert len(e.model_id) == 32 and int(e.model_id, 16) >= 0
 
 
+def test_catalog_and_taxonomy_have_the_permissions_of_the_model_files(small_db):
+    import stat
+
+    modes = {stat.S_IMODE(p.stat().st_mode) for p in small_db.rglob("*") if p.is_file()}
+    assert len(modes) == 1, sorted(oct(m) for m in modes)
+
+
 def test_shapenet_json_matches_written_normalised_obj(small_db):
     for obj in sorted(small_db.rglob("model_normalized.obj"))[::9]:
         meta = json.loads(obj.with_suffix(".json").read_text())
