@@ -190,7 +190,7 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
             pics.append({"query": (q.occupancy, q.scale), "query_label": f"{q.label} #{q.object_id}",
                          "retrieved": retrieved, "gt": None})
         for start in range(0, len(pics), 8):
-            path = Path(figures) / f"real_{SCENE}_{start // 8}.png"
+            path = Path(figures) / f"real_scannet_{start // 8}.png"
             retrieval_figure(path, pics[start:start + 8],
                              f"ScanNet {SCENE}: top-5 retrievals (green: category agrees with the ScanNet label)")
             report.setdefault("figures", []).append(str(path))
