@@ -134,11 +134,10 @@ def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dic
     """Answers a /retrieve body from a local index store, without a server."""
     import numpy as np
 
-    from geometry import GridSpec, placement
+    from geometry import GridSpec
     from index.store import IndexStore
     from model.checkpoint import load_checkpoint
-    from readers.shapenet import resolve_category
-    from service.query import query_grid
+    from service.query import query_grid, ranked_matches, search_filters
     from service.schemas import RetrieveRequest
 
     if checkpoint is None:
@@ -152,22 +151,9 @@ def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dic
     grids = [query_grid(o, spec, 10**9, f"objects[{i}]") for i, o in enumerate(req.objects)]
     emb = embed_numpy(loaded.encoder.eval(), np.stack([g.occupancy for g in grids]),
                       np.stack([g.scale for g in grids]).astype(np.float32), device="cpu")
-    allowed = (
-        stored.index.rows_for_synsets([resolve_category(c) for c in req.categories]) if req.categories else None
-    )
-    excluded = stored.index.rows_for_ids(req.exclude) if req.exclude else None
+    allowed, excluded = search_filters(req, stored.index, stored.manifest.version)
     scores, rows = stored.index.search(emb, req.top_k, allowed=allowed, excluded=excluded)
-    results = []
-    for g, s_row, r_row in zip(grids, scores, rows, strict=True):
-        matches = []
-        for rank, (s, r) in enumerate(zip(s_row, r_row, strict=True), start=1):
-            if r < 0:
-                break
-            rec = stored.index.records[int(r)]
-            matches.append({"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
-                            "score": float(s), "rank": rank,
-                            "transform": placement(rec.center, rec.extents, g.box).tolist()})
-        results.append({"matches": matches})
+    results = [{"matches": ms} for ms in ranked_matches(stored.index, grids, scores, rows)]
     return {"index_version": stored.manifest.version, "results": results}
 
 

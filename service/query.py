@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geometry import GridSpec, OrientedBox, scale_vector, voxelize_crop
+from geometry import GridSpec, OrientedBox, placement, scale_vector, voxelize_crop
 from service.errors import InvalidInputError, LimitExceededError
 from service.schemas import (
     Base64Points,
@@ -23,6 +23,7 @@ from service.schemas import (
     PackedVoxels,
     PointsObject,
     QuaternionRotation,
+    RetrieveRequest,
     SparseVoxels,
     VoxelObject,
     YawRotation,
@@ -175,3 +176,53 @@ def query_grid(obj, spec: GridSpec, max_points: int, field: str) -> QueryGrid:
     if isinstance(obj, VoxelObject):
         return voxel_query(obj, spec, field)
     return points_query(obj, spec, max_points, field)
+
+
+def search_filters(body: RetrieveRequest, index, version: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Returns (allowed rows or None, excluded rows or None) of a request's filters on ``index``.
+
+    Raises:
+        InvalidInputError: a category that is unknown, or has no CAD in the index.
+    """
+    from readers.shapenet import resolve_category
+
+    allowed = None
+    if body.categories is not None:
+        known = index.categories()
+        synsets = []
+        for i, name in enumerate(body.categories):
+            field = f"categories[{i}]"
+            try:
+                synset = resolve_category(name)
+            except ValueError as exc:
+                raise InvalidInputError(f"{field}: {exc}", field) from None
+            if synset not in known:
+                raise InvalidInputError(f"{field}: no CAD of category {name!r} ({synset}) in index {version}", field)
+            synsets.append(synset)
+        allowed = index.rows_for_synsets(synsets)
+    excluded = index.rows_for_ids(body.exclude) if body.exclude else None
+    return allowed, excluded
+
+
+def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np.ndarray) -> list[list[dict]]:
+    """Returns per query its matches {cad_id, synset, category, score, rank, transform}.
+
+    Args:
+        index: the searched CadIndex (its ``records`` give ids, categories and CAD boxes).
+        queries: the Q query grids (their boxes place the CADs).
+        scores: (Q, k) cosine scores; rows: (Q, k) index rows, -1 where filters left fewer than k.
+    """
+    out = []
+    for q, s_row, r_row in zip(queries, scores, rows, strict=True):
+        matches = []
+        for rank, (score, row) in enumerate(zip(s_row, r_row, strict=True), start=1):
+            if row < 0:
+                break
+            rec = index.records[int(row)]
+            matches.append({
+                "cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
+                "score": float(score), "rank": rank,
+                "transform": placement(rec.center, rec.extents, q.box).tolist(),
+            })
+        out.append(matches)
+    return out

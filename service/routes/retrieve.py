@@ -7,39 +7,14 @@ import asyncio
 import numpy as np
 from fastapi import APIRouter, Request
 
-from geometry import GridSpec, placement
-from service.errors import InvalidInputError, LimitExceededError
-from service.query import query_grid
+from geometry import GridSpec
+from service.errors import LimitExceededError
+from service.query import query_grid, ranked_matches, search_filters
 from service.routes.deps import ServingDep
 from service.schemas import ErrorResponse, Match, ObjectResult, RetrieveRequest, RetrieveResponse
 from service.settings import Settings, SettingsDep
 
 router = APIRouter(tags=["retrieve"])
-
-
-def _filters(body: RetrieveRequest, serving) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Returns (allowed rows or None, excluded rows or None) of the request's filters."""
-    from readers.shapenet import resolve_category
-
-    allowed = None
-    if body.categories is not None:
-        index = serving.index
-        known = index.categories()
-        synsets = []
-        for i, name in enumerate(body.categories):
-            field = f"categories[{i}]"
-            try:
-                synset = resolve_category(name)
-            except ValueError as exc:
-                raise InvalidInputError(f"{field}: {exc}", field) from None
-            if synset not in known:
-                raise InvalidInputError(
-                    f"{field}: no CAD of category {name!r} ({synset}) in index {serving.version}", field
-                )
-            synsets.append(synset)
-        allowed = index.rows_for_synsets(synsets)
-    excluded = serving.index.rows_for_ids(body.exclude) if body.exclude else None
-    return allowed, excluded
 
 
 def _check_limits(body: RetrieveRequest, settings: Settings) -> None:
@@ -69,7 +44,7 @@ async def retrieve(
 ) -> RetrieveResponse:
     """Embeds every object and searches the index; all objects are answered by one index version."""
     _check_limits(body, settings)
-    allowed, excluded = _filters(body, serving)
+    allowed, excluded = search_filters(body, serving.index, serving.version)
     spec = GridSpec(resolution=serving.manifest.resolution, padding=serving.manifest.padding)
 
     def grids():
@@ -86,22 +61,6 @@ async def retrieve(
     scores, rows = serving.index.search(emb, body.top_k, allowed=allowed, excluded=excluded)
     request.app.state.metrics.objects.inc(len(queries))
 
-    results = []
-    for q, s_row, r_row in zip(queries, scores, rows, strict=True):
-        matches = []
-        for rank, (score, row) in enumerate(zip(s_row, r_row, strict=True), start=1):
-            if row < 0:
-                break
-            rec = serving.index.records[int(row)]
-            matches.append(
-                Match(
-                    cad_id=rec.cad_id,
-                    synset=rec.synset,
-                    category=rec.category,
-                    score=float(score),
-                    rank=rank,
-                    transform=placement(rec.center, rec.extents, q.box).tolist(),
-                )
-            )
-        results.append(ObjectResult(matches=matches))
+    per_query = ranked_matches(serving.index, queries, scores, rows)
+    results = [ObjectResult(matches=[Match(**m) for m in ms]) for ms in per_query]
     return RetrieveResponse(index_version=serving.version, results=results)
