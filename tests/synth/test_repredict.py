@@ -13,48 +13,27 @@ import pytest
 from synth.scans.presets import CATEGORY_SYNSETS, PRESETS
 
 SCENES = 4
-SCAN_SEED = 11
+SCAN_SEED = 11  # scenes and seed of the `tiny_seen_scans` fixture (tests/synth/conftest.py)
 COPIED = ("evaluation.json", "splits.json", "full_annotations.json", "crops/train.npz", "crops/val.npz")
 
 
 @pytest.fixture(scope="session")
-def rp_cads(tmp_path_factory) -> Path:
-    """A procedural CAD database with 4 models of each of the 13 protocol categories."""
-    from synth.cads.generate import generate_database
-
-    root = tmp_path_factory.mktemp("rp_cads") / "db"
-    generate_database(root, 4 * len(CATEGORY_SYNSETS), seed=3,
-                      categories=list(CATEGORY_SYNSETS.values()), workers=1)
-    return root
-
-
-@pytest.fixture(scope="session")
-def rp_scans(rp_cads, tmp_path_factory) -> Path:
-    """A tiny ground-truth-box scans folder (4 scenes)."""
-    from synth.scans.simulate import run_scans
-
-    out = tmp_path_factory.mktemp("rp_scans") / "scans"
-    run_scans(rp_cads, out, scenes=SCENES, seed=SCAN_SEED, protocol="seen", preset="tiny", workers=1)
-    return out
-
-
-@pytest.fixture(scope="session")
-def rp_pred(rp_scans, tmp_path_factory) -> Path:
-    """The predicted-box copy of `rp_scans` (test split re-cropped, seed 5)."""
+def rp_pred(tiny_seen_scans, tmp_path_factory) -> Path:
+    """The predicted-box copy of `tiny_seen_scans` (test split re-cropped, seed 5)."""
     from synth.scans.repredict import repredict_scans
 
     out = tmp_path_factory.mktemp("rp_pred") / "pred"
-    repredict_scans(rp_scans, out, seed=5)
+    repredict_scans(tiny_seen_scans, out, seed=5)
     return out
 
 
 @pytest.fixture(scope="session")
-def rp_all(rp_scans, tmp_path_factory) -> Path:
+def rp_all(tiny_seen_scans, tmp_path_factory) -> Path:
     """Every split re-cropped in predicted boxes (more objects for the error statistics)."""
     from synth.scans.repredict import repredict_scans
 
     out = tmp_path_factory.mktemp("rp_all") / "pred"
-    repredict_scans(rp_scans, out, seed=5, splits=("train", "val", "test"))
+    repredict_scans(tiny_seen_scans, out, seed=5, splits=("train", "val", "test"))
     return out
 
 
@@ -62,44 +41,44 @@ def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_two_runs_are_byte_identical_whatever_the_worker_count(rp_scans, rp_pred, tmp_path):
+def test_two_runs_are_byte_identical_whatever_the_worker_count(tiny_seen_scans, rp_pred, tmp_path):
     from synth.scans.repredict import repredict_scans
 
-    repredict_scans(rp_scans, tmp_path / "again", seed=5, workers=2)
+    repredict_scans(tiny_seen_scans, tmp_path / "again", seed=5, workers=2)
     a, b = _files(rp_pred), _files(tmp_path / "again")
     assert sorted(a) == sorted(b) == sorted([*COPIED, "crops/test.npz", "manifest.json"])
     assert [k for k in a if a[k] != b[k]] == []
     # another seed: other test boxes, same training data
-    repredict_scans(rp_scans, tmp_path / "other", seed=6)
+    repredict_scans(tiny_seen_scans, tmp_path / "other", seed=6)
     c = _files(tmp_path / "other")
     assert c["crops/test.npz"] != a["crops/test.npz"]
     assert all(c[name] == a[name] for name in COPIED)
 
 
-def test_training_data_and_ground_truth_are_the_source_bytes(rp_scans, rp_pred, tmp_path):
+def test_training_data_and_ground_truth_are_the_source_bytes(tiny_seen_scans, rp_pred, tmp_path):
     from synth.scans.output import sha256_file
     from synth.scans.repredict import repredict_scans
 
     for name in COPIED:
-        assert (rp_pred / name).read_bytes() == (rp_scans / name).read_bytes(), name
-    assert (rp_pred / "crops/test.npz").read_bytes() != (rp_scans / "crops/test.npz").read_bytes()
-    src = json.loads((rp_scans / "manifest.json").read_text())
+        assert (rp_pred / name).read_bytes() == (tiny_seen_scans / name).read_bytes(), name
+    assert (rp_pred / "crops/test.npz").read_bytes() != (tiny_seen_scans / "crops/test.npz").read_bytes()
+    src = json.loads((tiny_seen_scans / "manifest.json").read_text())
     man = json.loads((rp_pred / "manifest.json").read_text())
     assert src["boxes"] == "gt" and man["boxes"] == "predicted"
     assert man["protocol"] == src["protocol"] and man["objects"] == src["objects"]
     pred = man["predicted"]
-    assert pred["source"]["manifest_sha256"] == sha256_file(rp_scans / "manifest.json")
-    assert pred["source"]["path"] == str(rp_scans.resolve())
+    assert pred["source"]["manifest_sha256"] == sha256_file(tiny_seen_scans / "manifest.json")
+    assert pred["source"]["path"] == str(tiny_seen_scans.resolve())
     assert pred["seed"] == 5 and pred["splits"] == ["test"]
     assert set(pred["perturbation"]) >= {"center_abs_m", "extent_log_sigma", "heading_deg", "flip_prob"}
     for name, digest in man["files"].items():
         assert sha256_file(rp_pred / name) == digest, name
     # hard links: same bytes, same inodes, and no staging folder left next to the output
-    repredict_scans(rp_scans, tmp_path / "linked", seed=5, link=True)
+    repredict_scans(tiny_seen_scans, tmp_path / "linked", seed=5, link=True)
     assert _files(tmp_path / "linked") == _files(rp_pred) | {
         "manifest.json": (tmp_path / "linked/manifest.json").read_bytes()}
     for name in COPIED:
-        assert os.stat(tmp_path / "linked" / name).st_ino == os.stat(rp_scans / name).st_ino
+        assert os.stat(tmp_path / "linked" / name).st_ino == os.stat(tiny_seen_scans / name).st_ino
     assert sorted(p.name for p in tmp_path.iterdir()) == ["linked"]
 
 
@@ -109,12 +88,12 @@ def _heading_error_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(1.0, cos))))
 
 
-def test_boxes_differ_from_ground_truth_by_detector_sized_errors(rp_scans, rp_all):
+def test_boxes_differ_from_ground_truth_by_detector_sized_errors(tiny_seen_scans, rp_all):
     from readers.crops import read_crops
 
     shifts, ratios, turns = [], [], []
     for split in ("train", "val", "test"):
-        src = read_crops(rp_scans / "crops" / f"{split}.npz")
+        src = read_crops(tiny_seen_scans / "crops" / f"{split}.npz")
         new = read_crops(rp_all / "crops" / f"{split}.npz")
         # same objects, same order: evaluation.json applies
         assert new.object_key.tolist() == src.object_key.tolist()
@@ -133,7 +112,7 @@ def test_boxes_differ_from_ground_truth_by_detector_sized_errors(rp_scans, rp_al
     assert np.all(turns < 30) and np.median(turns) > 0.3  # a few degrees
 
 
-def test_crops_are_non_empty_and_masks_consistent(rp_scans, rp_pred):
+def test_crops_are_non_empty_and_masks_consistent(tiny_seen_scans, rp_pred):
     from readers.crops import read_crops
 
     manifest = json.loads((rp_pred / "manifest.json").read_text())
@@ -152,7 +131,7 @@ def test_crops_are_non_empty_and_masks_consistent(rp_scans, rp_pred):
     assert 0.0 < stats["mean_mask_outside_source"] < 0.6
 
 
-def test_mask_agrees_with_the_simulator_tsdf_mask(rp_cads, rp_scans):
+def test_mask_agrees_with_the_simulator_tsdf_mask(protocol_cads, tiny_seen_scans):
     """Re-simulates the scenes' TSDF and compares the derived masks with the true ones."""
     from geometry import GridSpec
     from readers.crops import read_crops
@@ -164,17 +143,17 @@ def test_mask_agrees_with_the_simulator_tsdf_mask(rp_cads, rp_scans):
     from synth.scans.simulate import assign_splits, check_database, scene_seed
 
     spec = GridSpec(32, 2)
-    db = check_database(read_catalog(rp_cads), "seen", 3)
+    db = check_database(read_catalog(protocol_cads), "seen", 3)
     splits = assign_splits(SCENES, SCAN_SEED, PRESETS["tiny"].splits)
     agree = {"nearest": [], "unobserved": []}
     for idx in (0, 1):
         job = SceneJob(f"scene{idx:04d}_00", splits[idx], scene_seed(SCAN_SEED, idx), tuple(CATEGORY_SYNSETS),
-                       PRESETS["tiny"], "gt", str(rp_scans / "_tmp"),
+                       PRESETS["tiny"], "gt", str(tiny_seen_scans / "_tmp"),
                        {s: [(e.cad_id, str(e.mesh_path)) for e in db[s]] for s in db})
         volume = simulate_scene(job, keep_debug=True).debug["volume"]
-        shutil.rmtree(rp_scans / "_tmp")
-        crops = read_crops(rp_scans / "crops" / f"{splits[idx]}.npz")
-        ply = read_ply(rp_scans / "scans" / job.scene_id / f"{job.scene_id}_vh_clean_2.ply")
+        shutil.rmtree(tiny_seen_scans / "_tmp")
+        crops = read_crops(tiny_seen_scans / "crops" / f"{splits[idx]}.npz")
+        ply = read_ply(tiny_seen_scans / "scans" / job.scene_id / f"{job.scene_id}_vh_clean_2.ply")
         rows = [i for i, k in enumerate(crops.object_key) if str(k).startswith(job.scene_id + ":")]
         assert rows
         for i in rows:
@@ -212,29 +191,29 @@ def test_resample_mask_is_exact_for_the_same_box_and_a_one_voxel_shift():
         resample_mask(mask[:-1], box, moved, spec)
 
 
-def test_evaluate_accepts_the_folder_as_predicted(rp_cads, rp_scans, rp_pred, tmp_path):
+def test_evaluate_accepts_the_folder_as_predicted(protocol_cads, tiny_seen_scans, rp_pred, tmp_path):
     from evaluation.benchmark import check_inputs, load_benchmark
 
-    checked = check_inputs(rp_cads, rp_pred, protocol="seen", boxes="predicted")
+    checked = check_inputs(protocol_cads, rp_pred, protocol="seen", boxes="predicted")
     assert checked.boxes == "predicted"
     bench = load_benchmark(checked, voxel_cache=tmp_path / "voxels")
-    src = check_inputs(rp_cads, rp_scans, boxes="gt")
+    src = check_inputs(protocol_cads, tiny_seen_scans, boxes="gt")
     assert bench.queries.keys.tolist() == src.query_keys.tolist()
     assert len(bench.ground_truth) == len(bench.queries.keys)
     with pytest.raises(ValueError, match="boxes"):
-        check_inputs(rp_cads, rp_pred, boxes="gt")
+        check_inputs(protocol_cads, rp_pred, boxes="gt")
 
 
-def test_command_line_writes_the_folder(rp_scans, tmp_path, capsys):
+def test_command_line_writes_the_folder(tiny_seen_scans, tmp_path, capsys):
     from cadret.cli import main
 
-    rc = main(["synth", "predicted", "--scans", str(rp_scans), "--out", str(tmp_path / "cli"),
+    rc = main(["synth", "predicted", "--scans", str(tiny_seen_scans), "--out", str(tmp_path / "cli"),
                "--seed", "5", "--splits", "test"])
     assert rc == 0 and "synth predicted" in capsys.readouterr().out
     assert json.loads((tmp_path / "cli" / "manifest.json").read_text())["boxes"] == "predicted"
 
 
-def test_bad_inputs_fail_before_any_output(rp_scans, rp_pred, tmp_path):
+def test_bad_inputs_fail_before_any_output(tiny_seen_scans, rp_pred, tmp_path):
     from synth.scans.repredict import SourceScansError, repredict_scans
 
     with pytest.raises(SourceScansError, match="ground-truth"):
@@ -242,16 +221,16 @@ def test_bad_inputs_fail_before_any_output(rp_scans, rp_pred, tmp_path):
     with pytest.raises(SourceScansError, match="manifest.json"):
         repredict_scans(tmp_path, tmp_path / "x")
     with pytest.raises(ValueError, match="splits"):
-        repredict_scans(rp_scans, tmp_path / "x", splits=("test", "dev"))
+        repredict_scans(tiny_seen_scans, tmp_path / "x", splits=("test", "dev"))
     with pytest.raises(ValueError, match="mask_outside"):
-        repredict_scans(rp_scans, tmp_path / "x", mask_outside="maybe")
+        repredict_scans(tiny_seen_scans, tmp_path / "x", mask_outside="maybe")
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "f").write_text("x")
     with pytest.raises(FileExistsError, match="--out"):
-        repredict_scans(rp_scans, tmp_path / "full")
+        repredict_scans(tiny_seen_scans, tmp_path / "full")
     # a source whose fused mesh is gone: named, and no output left behind
     broken = tmp_path / "broken"
-    shutil.copytree(rp_scans, broken)
+    shutil.copytree(tiny_seen_scans, broken)
     scene = json.loads((broken / "splits.json").read_text())["test"][0]
     shutil.rmtree(broken / "scans" / scene)
     with pytest.raises(SourceScansError, match=f"{scene}_vh_clean_2.ply"):

@@ -13,57 +13,37 @@ from synth.scans.presets import CATEGORY_SYNSETS, PRESETS, UNSEEN_TEST, UNSEEN_T
 SCENES = 4
 
 
-@pytest.fixture(scope="module")
-def cads(tmp_path_factory) -> Path:
-    """A procedural CAD database with 4 models of each of the 13 protocol categories."""
-    from synth.cads.generate import generate_database
-
-    root = tmp_path_factory.mktemp("cads") / "db"
-    generate_database(root, 4 * len(CATEGORY_SYNSETS), seed=3,
-                      categories=list(CATEGORY_SYNSETS.values()), workers=1)
-    return root
-
-
-@pytest.fixture(scope="module")
-def seen_run(cads, tmp_path_factory) -> Path:
-    from synth.scans.simulate import run_scans
-
-    out = tmp_path_factory.mktemp("seen") / "scans"
-    run_scans(cads, out, scenes=SCENES, seed=11, protocol="seen", preset="tiny", workers=1)
-    return out
-
-
 def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_two_runs_are_byte_identical_whatever_the_worker_count(cads, seen_run, tmp_path):
+def test_two_runs_are_byte_identical_whatever_the_worker_count(protocol_cads, tiny_seen_scans, tmp_path):
     from synth.scans.simulate import run_scans
 
-    run_scans(cads, tmp_path / "again", scenes=SCENES, seed=11, protocol="seen", preset="tiny", workers=2)
-    a, b = _files(seen_run), _files(tmp_path / "again")
+    run_scans(protocol_cads, tmp_path / "again", scenes=SCENES, seed=11, protocol="seen", preset="tiny", workers=2)
+    a, b = _files(tiny_seen_scans), _files(tmp_path / "again")
     assert sorted(a) == sorted(b)
     assert [k for k in a if a[k] != b[k]] == []
     # a different seed gives different scans
-    run_scans(cads, tmp_path / "other", scenes=SCENES, seed=12, protocol="seen", preset="tiny")
+    run_scans(protocol_cads, tmp_path / "other", scenes=SCENES, seed=12, protocol="seen", preset="tiny")
     c = _files(tmp_path / "other")
     assert a["full_annotations.json"] != c["full_annotations.json"]
 
 
-def test_readers_read_the_output(seen_run):
+def test_readers_read_the_output(tiny_seen_scans):
     from readers.crops import read_crops
     from readers.scan2cad import read_annotations
     from readers.scannet import read_scene
 
-    manifest = json.loads((seen_run / "manifest.json").read_text())
-    splits = json.loads((seen_run / "splits.json").read_text())
+    manifest = json.loads((tiny_seen_scans / "manifest.json").read_text())
+    splits = json.loads((tiny_seen_scans / "splits.json").read_text())
     assert splits["protocol"] == "seen" and all(splits[s] for s in ("train", "val", "test"))
-    scenes = read_annotations(seen_run / "full_annotations.json")
+    scenes = read_annotations(tiny_seen_scans / "full_annotations.json")
     assert [s.id_scan for s in scenes] == sorted(splits["train"] + splits["val"] + splits["test"])
-    evaluation = json.loads((seen_run / "evaluation.json").read_text())["objects"]
+    evaluation = json.loads((tiny_seen_scans / "evaluation.json").read_text())["objects"]
     total = 0
     for s in scenes:
-        scan = read_scene(seen_run / "scans" / s.id_scan)
+        scan = read_scene(tiny_seen_scans / "scans" / s.id_scan)
         assert len(scan.vertices) > 1000 and len(scan.faces) > 1000
         # Z up: the floor is the lowest surface, at about z = 0
         assert abs(np.percentile(scan.vertices[:, 2], 1)) < 0.1
@@ -77,17 +57,17 @@ def test_readers_read_the_output(seen_run):
             if inst and len(inst[0].points) > 50:
                 assert obj.box.contains(inst[0].points, margin=0.06).mean() > 0.9
         total += len(s.objects)
-    crops = {sp: read_crops(seen_run / "crops" / f"{sp}.npz") for sp in ("train", "val", "test")}
+    crops = {sp: read_crops(tiny_seen_scans / "crops" / f"{sp}.npz") for sp in ("train", "val", "test")}
     assert sum(len(c) for c in crops.values()) == total
     assert {k: len(c) for k, c in crops.items()} == manifest["objects"]
 
 
-def test_crops_are_non_empty_and_carry_no_associations(seen_run, cads):
+def test_crops_are_non_empty_and_carry_no_associations(tiny_seen_scans, protocol_cads):
     from readers.crops import FIELDS, read_crops
 
-    cad_ids = {p.parent.parent.name for p in cads.rglob("model_normalized.obj")}
+    cad_ids = {p.parent.parent.name for p in protocol_cads.rglob("model_normalized.obj")}
     for split in ("train", "val", "test"):
-        path = seen_run / "crops" / f"{split}.npz"
+        path = tiny_seen_scans / "crops" / f"{split}.npz"
         with np.load(path) as data:
             assert sorted(data.files) == sorted(FIELDS)  # nothing else: no CAD ids
             for name in data.files:
@@ -103,7 +83,7 @@ def test_crops_are_non_empty_and_carry_no_associations(seen_run, cads):
         np.testing.assert_allclose(np.linalg.norm(crops.scale, axis=1), 1.0, atol=1e-5)
 
 
-def test_ground_truth_cad_has_the_highest_similarity(seen_run, cads):
+def test_ground_truth_cad_has_the_highest_similarity(tiny_seen_scans, protocol_cads):
     """Re-simulates one scene and checks the ranking against every database model."""
     from geometry import load_mesh, voxelize_mesh
     from readers.shapenet import read_catalog
@@ -111,15 +91,15 @@ def test_ground_truth_cad_has_the_highest_similarity(seen_run, cads):
     from synth.scans.scene import SceneJob, simulate_scene
     from synth.scans.simulate import assign_splits, check_database, scene_seed
 
-    evaluation = json.loads((seen_run / "evaluation.json").read_text())["objects"]
+    evaluation = json.loads((tiny_seen_scans / "evaluation.json").read_text())["objects"]
     for entry in evaluation.values():
         sims = [g["similarity"] for g in entry["ground_truth"]]
         assert len(sims) == 3 and sims == sorted(sims, reverse=True)
-    db = check_database(read_catalog(cads), "seen", 3)
+    db = check_database(read_catalog(protocol_cads), "seen", 3)
     idx = 1
     split = assign_splits(SCENES, 11, PRESETS["tiny"].splits)[idx]
     job = SceneJob(f"scene{idx:04d}_00", split, scene_seed(11, idx), tuple(CATEGORY_SYNSETS),
-                   PRESETS["tiny"], "gt", str(seen_run / "_tmp"),
+                   PRESETS["tiny"], "gt", str(tiny_seen_scans / "_tmp"),
                    {s: [(e.cad_id, str(e.mesh_path)) for e in db[s]] for s in db})
     res = simulate_scene(job, keep_debug=True)
     for obj in res.debug["room"].objects:
@@ -137,12 +117,12 @@ def test_ground_truth_cad_has_the_highest_similarity(seen_run, cads):
             assert obj.source.split(":", 1)[1] in [g["cad_id"] for g in gt]
 
 
-def test_unseen_protocol_splits_are_disjoint_in_categories(cads, tmp_path):
+def test_unseen_protocol_splits_are_disjoint_in_categories(protocol_cads, tmp_path):
     from readers.crops import read_crops
     from synth.scans.simulate import run_scans
 
     out = tmp_path / "unseen"
-    run_scans(cads, out, scenes=SCENES, seed=5, protocol="unseen", preset="tiny")
+    run_scans(protocol_cads, out, scenes=SCENES, seed=5, protocol="unseen", preset="tiny")
     cats = {sp: set(read_crops(out / "crops" / f"{sp}.npz").category.tolist()) for sp in ("train", "val", "test")}
     train_syn = {CATEGORY_SYNSETS[c] for c in UNSEEN_TRAIN}
     test_syn = {CATEGORY_SYNSETS[c] for c in UNSEEN_TEST}
@@ -152,13 +132,13 @@ def test_unseen_protocol_splits_are_disjoint_in_categories(cads, tmp_path):
     assert not (cats["train"] | cats["val"]) & cats["test"]
 
 
-def test_predicted_boxes_differ_from_ground_truth_by_detector_sized_errors(cads, tmp_path):
+def test_predicted_boxes_differ_from_ground_truth_by_detector_sized_errors(protocol_cads, tmp_path):
     from readers.crops import read_crops
     from readers.scan2cad import read_annotations
     from synth.scans.simulate import run_scans
 
     out = tmp_path / "pred"
-    manifest = run_scans(cads, out, scenes=SCENES, seed=11, protocol="seen", boxes="predicted", preset="tiny")
+    manifest = run_scans(protocol_cads, out, scenes=SCENES, seed=11, protocol="seen", boxes="predicted", preset="tiny")
     assert manifest["boxes"] == "predicted"
     gt = {f"{s.id_scan}:{o.index}": o.box for s in read_annotations(out / "full_annotations.json") for o in s.objects}
     shifts, ratios = [], []
@@ -172,7 +152,7 @@ def test_predicted_boxes_differ_from_ground_truth_by_detector_sized_errors(cads,
     assert np.all((ratios > 0.6) & (ratios < 1.6)) and not np.allclose(ratios, 1.0)
 
 
-def test_bad_cad_folders_fail_before_any_work(cads, tmp_path):
+def test_bad_cad_folders_fail_before_any_work(protocol_cads, tmp_path):
     import shutil
 
     from synth.scans.simulate import CadDatabaseError, run_scans
@@ -184,7 +164,7 @@ def test_bad_cad_folders_fail_before_any_work(cads, tmp_path):
     assert not (tmp_path / "o1").exists() and not (tmp_path / ".o1.partial").exists()
     # a database that lacks enough lamps
     short = tmp_path / "short"
-    shutil.copytree(cads, short)
+    shutil.copytree(protocol_cads, short)
     lamps = sorted((short / CATEGORY_SYNSETS["lamp"]).iterdir())
     for d in lamps[1:]:
         shutil.rmtree(d)
@@ -195,10 +175,10 @@ def test_bad_cad_folders_fail_before_any_work(cads, tmp_path):
     with pytest.raises(CadDatabaseError, match="lamp"):
         run_scans(short, tmp_path / "o3", scenes=3, protocol="unseen", preset="tiny")
     with pytest.raises(ValueError, match="scenes"):
-        run_scans(cads, tmp_path / "o4", scenes=2, preset="tiny")
+        run_scans(protocol_cads, tmp_path / "o4", scenes=2, preset="tiny")
 
 
-def test_interrupted_run_leaves_no_manifest(cads, tmp_path, monkeypatch):
+def test_interrupted_run_leaves_no_manifest(protocol_cads, tmp_path, monkeypatch):
     import synth.scans.simulate as sim
 
     calls = {"n": 0}
@@ -212,19 +192,19 @@ def test_interrupted_run_leaves_no_manifest(cads, tmp_path, monkeypatch):
 
     monkeypatch.setattr(sim, "_run_scene", crash_on_second)
     with pytest.raises(KeyboardInterrupt):
-        sim.run_scans(cads, tmp_path / "out", scenes=3, preset="tiny")
+        sim.run_scans(protocol_cads, tmp_path / "out", scenes=3, preset="tiny")
     assert not (tmp_path / "out").exists()
     assert not list(tmp_path.rglob("manifest.json"))
 
 
-def test_command_line(cads, tmp_path):
+def test_command_line(protocol_cads, tmp_path):
     import argparse
 
     from synth.scans.commands import register_scans
 
     parser = argparse.ArgumentParser()
     register_scans(parser.add_subparsers())
-    args = parser.parse_args(["scans", "--cads", str(cads), "--out", str(tmp_path / "cli"),
+    args = parser.parse_args(["scans", "--cads", str(protocol_cads), "--out", str(tmp_path / "cli"),
                               "--scenes", "3", "--seed", "2", "--preset", "tiny"])
     assert args.func(args) == 0
     assert (tmp_path / "cli" / "manifest.json").is_file()
