@@ -1,13 +1,14 @@
 """`cadret synth`: procedural CAD database, contact sheets, scan simulator (light to import).
 
-Sub-commands: `cads`, `preview`, `report` and `predicted` live here; `scans` is registered by
-``synth/scans/commands.py`` (``register_scans(sub)``) when that module exists.
+Sub-commands: `cads`, `preview` and `report` live here; `scans` and `predicted` in
+``synth/scans/commands.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+
+from synth.scans.commands import register_predicted, register_scans
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,10 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_cads(sub)
     register_preview(sub)
     register_report(sub)
-    if importlib.util.find_spec("synth.scans.commands") is not None:
-        from synth.scans.commands import register_scans
-
-        register_scans(sub)
+    register_scans(sub)
     register_predicted(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -93,38 +91,4 @@ def _run_report(args: argparse.Namespace) -> int:
     from synth.cads.report import run_report
 
     print(run_report(args.cads, real=args.real, json_out=args.json))
-    return 0
-
-
-def register_predicted(sub: argparse._SubParsersAction) -> None:
-    """Adds `cadret synth predicted` (predicted-box crops for an existing scans folder)."""
-    p = sub.add_parser(
-        "predicted", help="predicted-box crops for an existing scans folder (no re-simulation)",
-        description="Writes a new scans folder whose test crops are cut again from the source's "
-                    "fused meshes in detector-like perturbed boxes; train/val crops and ground "
-                    "truth are copied unchanged. For `cadret evaluate --boxes predicted`.")
-    p.add_argument("--scans", required=True, help="source scans folder (ground-truth boxes)")
-    p.add_argument("--out", required=True, help="output folder (must be absent or empty)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the box perturbations (default 0)")
-    p.add_argument("--splits", nargs="+", choices=("train", "val", "test"), default=["test"],
-                   help="splits to re-crop in predicted boxes (default: test)")
-    p.add_argument("--link", action="store_true", help="hard-link the unchanged files instead of copying")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1; output identical)")
-    p.add_argument("--mask-outside", choices=("nearest", "unobserved"), default="nearest",
-                   help="mask voxels beyond the source crop grid: nearest source voxel (default) "
-                        "or unobserved (docs/SCANS.md)")
-    p.set_defaults(func=_run_predicted)
-
-
-def _run_predicted(args: argparse.Namespace) -> int:
-    import sys
-
-    from synth.scans.repredict import repredict_scans
-
-    m = repredict_scans(args.scans, args.out, seed=args.seed, splits=args.splits, link=args.link,
-                        workers=args.workers, mask_outside=args.mask_outside,
-                        progress=sys.stderr.isatty())
-    counts = ", ".join(f"{s} {v['objects']}" for s, v in m["predicted"]["stats"].items())
-    print(f"synth predicted: re-cropped {counts} objects in predicted boxes (seed {args.seed}) "
-          f"in {m['_timing_s']['total']:.1f} s -> {args.out}")
     return 0

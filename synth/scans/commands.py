@@ -1,4 +1,4 @@
-"""`cadret synth scans`: the scan simulator's command line (light to import)."""
+"""`cadret synth scans` and `cadret synth predicted`: the scan simulator's command line (light to import)."""
 
 from __future__ import annotations
 
@@ -39,4 +39,38 @@ def _run(args: argparse.Namespace) -> int:
     print(f"synth scans: {manifest['scenes']} scenes, objects train/val/test = "
           f"{objs['train']}/{objs['val']}/{objs['test']} ({manifest['protocol']} protocol, "
           f"{manifest['boxes']} boxes) in {t['total']:.1f} s -> {args.out}")
+    return 0
+
+
+def register_predicted(sub: argparse._SubParsersAction) -> None:
+    """Adds `cadret synth predicted` (predicted-box crops for an existing scans folder)."""
+    p = sub.add_parser(
+        "predicted", help="predicted-box crops for an existing scans folder (no re-simulation)",
+        description="Writes a new scans folder whose test crops are cut again from the source's "
+                    "fused meshes in detector-like perturbed boxes; train/val crops and ground "
+                    "truth are copied unchanged. For `cadret evaluate --boxes predicted`.")
+    p.add_argument("--scans", required=True, help="source scans folder (ground-truth boxes)")
+    p.add_argument("--out", required=True, help="output folder (must be absent or empty)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the box perturbations (default 0)")
+    p.add_argument("--splits", nargs="+", choices=("train", "val", "test"), default=["test"],
+                   help="splits to re-crop in predicted boxes (default: test)")
+    p.add_argument("--link", action="store_true", help="hard-link the unchanged files instead of copying")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1; output identical)")
+    p.add_argument("--mask-outside", choices=("nearest", "unobserved"), default="nearest",
+                   help="mask voxels beyond the source crop grid: nearest source voxel (default) "
+                        "or unobserved (docs/SCANS.md)")
+    p.set_defaults(func=_run_predicted)
+
+
+def _run_predicted(args: argparse.Namespace) -> int:
+    import sys
+
+    from synth.scans.repredict import repredict_scans
+
+    m = repredict_scans(args.scans, args.out, seed=args.seed, splits=args.splits, link=args.link,
+                        workers=args.workers, mask_outside=args.mask_outside,
+                        progress=sys.stderr.isatty())
+    counts = ", ".join(f"{s} {v['objects']}" for s, v in m["predicted"]["stats"].items())
+    print(f"synth predicted: re-cropped {counts} objects in predicted boxes (seed {args.seed}) "
+          f"in {m['_timing_s']['total']:.1f} s -> {args.out}")
     return 0
