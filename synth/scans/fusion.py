@@ -50,23 +50,51 @@ class TSDFVolume:
         return [(self.origin[a] + (np.arange(n) + 0.5) * self.voxel_size).astype(np.float32)
                 for a, n in enumerate(self.tsdf.shape)]
 
+    def _frustum_slices(self, depth: np.ndarray, intr: Intrinsics, pose: np.ndarray) -> tuple[slice, ...] | None:
+        """Returns the index box of the voxels one frame can update (None: no valid depth).
+
+        A voxel is updated only if it projects into the image in front of the camera with
+        z < max(depth) + trunc, so the axis-aligned box of the camera centre and the four image
+        corners at that depth holds every such voxel centre; the rest of the volume is skipped.
+        """
+        valid = depth[depth > 0]
+        if valid.size == 0:
+            return None
+        zmax = float(valid.max()) + self.trunc
+        u = np.array([-0.5, intr.width - 0.5, -0.5, intr.width - 0.5])
+        v = np.array([-0.5, -0.5, intr.height - 0.5, intr.height - 0.5])
+        corners = np.stack([(u - intr.cx) / intr.fx * zmax, (v - intr.cy) / intr.fy * zmax,
+                            np.full(4, zmax)], axis=1)
+        pts = np.vstack([corners @ pose[:3, :3].T + pose[:3, 3], pose[:3, 3]])
+        lo = np.floor((pts.min(axis=0) - self.origin) / self.voxel_size - 0.5).astype(int) - 1
+        hi = np.ceil((pts.max(axis=0) - self.origin) / self.voxel_size - 0.5).astype(int) + 2
+        shape = np.array(self.tsdf.shape)
+        lo, hi = np.clip(lo, 0, shape), np.clip(hi, 0, shape)
+        if np.any(hi <= lo):
+            return None
+        return tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+
     def integrate(self, depth: np.ndarray, intr: Intrinsics, pose: np.ndarray) -> None:
         """Fuses one depth map (H, W) float32 (0 = missing), seen from `pose` (4, 4) cam->world."""
+        box = self._frustum_slices(depth, intr, pose)
+        if box is None:
+            return
         rot = pose[:3, :3].astype(np.float32)
         t = pose[:3, 3].astype(np.float32)
-        ax = self._axes()
+        ax = [a[sl] for a, sl in zip(self._axes(), box, strict=True)]
+
         # camera coordinates are separable in the grid axes: c = R^T (p - t)
-        cam = []
-        for c in range(3):
+        def cam(c: int) -> np.ndarray:
             a = (ax[0] - t[0]) * rot[0, c]
             b = (ax[1] - t[1]) * rot[1, c]
             d = (ax[2] - t[2]) * rot[2, c]
-            cam.append((a[:, None, None] + b[None, :, None] + d[None, None, :]).ravel())
-        zc = cam[2]
+            return (a[:, None, None] + b[None, :, None] + d[None, None, :]).ravel()
+
+        zc = cam(2)
         front = np.flatnonzero(zc > 0.1)
         zf = zc[front]
-        u = np.rint(intr.fx * cam[0][front] / zf + intr.cx)
-        v = np.rint(intr.fy * cam[1][front] / zf + intr.cy)
+        u = np.rint(intr.fx * cam(0)[front] / zf + intr.cx)
+        v = np.rint(intr.fy * cam(1)[front] / zf + intr.cy)
         inimg = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
         idx = front[inimg]
         zf = zf[inimg]
@@ -75,12 +103,12 @@ class TSDFVolume:
         upd = (d > 0) & (sdf > -self.trunc)
         idx, sdf = idx[upd], sdf[upd]
         val = np.minimum(1.0, sdf / self.trunc).astype(np.float32)
-        tsdf = self.tsdf.reshape(-1)
-        weight = self.weight.reshape(-1)
-        w_old = weight[idx]
-        w_new = np.minimum(w_old + 1.0, self.max_weight)
-        tsdf[idx] = (tsdf[idx] * w_old + val) / (w_old + 1.0)
-        weight[idx] = w_new
+        sub = tuple(sl.stop - sl.start for sl in box)
+        idx = np.unravel_index(idx, sub)
+        idx = tuple(i + sl.start for i, sl in zip(idx, box, strict=True))
+        w_old = self.weight[idx]
+        self.tsdf[idx] = (self.tsdf[idx] * w_old + val) / (w_old + 1.0)
+        self.weight[idx] = np.minimum(w_old + 1.0, self.max_weight)
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """Returns the zero-level surface as vertices (V, 3) float32 world and faces (F, 3) int32.

@@ -8,9 +8,13 @@ exactly its CAD bounding box moved into the room.
 
 Placement: objects are tried in order; each one goes against a wall (its back to the wall,
 facing into the room), side by side with an object already placed (same heading, touching
-along its X axis), or free with a random heading. Footprints (oriented rectangles grown by a
-small clearance) must not overlap each other and must stay inside the room; an object that
-finds no place after a bounded number of tries is left out.
+along its X axis), free with a random heading, or (chairs, trash bins, bags) tucked under a
+table. Footprints (oriented rectangles grown by a small clearance) must not overlap each other
+and must stay inside the room, except that a tucked object may reach under its table's top
+when the two solids (voxelised, `solid_grid`) do not intersect; an object that finds no place
+after a bounded number of tries is left out. Unannotated clutter: boxes on the floor, and
+small items resting on the objects' supports found in their solid grids (tops, seats,
+mattresses, shelves, the floor under a table), inside the objects' boxes as in real scans.
 """
 
 from __future__ import annotations
@@ -25,8 +29,9 @@ from geometry import OrientedBox
 # face labels of the scene mesh besides object indices (>= 0)
 FLOOR, WALL, CLUTTER = -1, -2, -3
 
-# categories whose top is flat enough to carry items (table, cabinet, bookshelf, bed, file cabinet)
-_FLAT_TOPS = {"04379243", "02933112", "02871439", "02818832", "03337140"}
+_TABLE = "04379243"
+# categories that are pushed under a table's top in real rooms (chair, trash bin, bag)
+_TUCKABLE = {"03001627", "02747177", "02773838"}
 _B = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # CAD Y-up -> world Z-up
 
 
@@ -43,8 +48,10 @@ class RoomConfig:
     clearance: float = 0.03  # minimum gap between footprints (m)
     wall_gap: tuple[float, float] = (0.0, 0.04)
     clutter: tuple[int, int] = (0, 4)  # number of small unannotated boxes on the floor
-    p_top_clutter: float = 0.6  # chance that a flat-topped object carries small items
-    top_clutter: tuple[int, int] = (1, 4)
+    p_items: float = 0.9  # chance that an object carries small items (on a top, seat, shelf or beneath)
+    items: tuple[int, int] = (2, 6)
+    p_tucked: float = 0.7  # chance that a chair, trash bin or bag is tried under a table first
+    collision_res: int = 24  # solid grid (per object) for the item-support and tucking tests
     tries: int = 60
 
 
@@ -141,6 +148,96 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
+def solid_grid(mesh_local: trimesh.Trimesh, res: int) -> np.ndarray:
+    """Returns the solid occupancy (res, res, res) bool of a CAD-frame mesh over its own
+    bounding box (axes x, y up, z), the shape used by the support and collision tests."""
+    from geometry import GridSpec, voxelize_mesh
+
+    return voxelize_mesh(mesh_local, GridSpec(int(res), 0), solid=True).occupancy.astype(bool)
+
+
+def _occupied_points(box: OrientedBox, occ: np.ndarray) -> np.ndarray:
+    """Returns world points (N, 3) sampling the occupied voxels of `occ` in `box`: 8 points
+    per voxel at its quarter positions, so thin parts of the other object are not missed."""
+    res = occ.shape[0]
+    idx = np.argwhere(occ).astype(np.float64)
+    sub = np.array([[a, b, c] for a in (0.25, 0.75) for b in (0.25, 0.75) for c in (0.25, 0.75)])
+    local = ((idx[:, None, :] + sub[None]) / res - 0.5).reshape(-1, 3) * box.extents
+    return local @ box.rotation.T + box.center
+
+
+def _hits(points: np.ndarray, box: OrientedBox, occ: np.ndarray) -> bool:
+    """Returns True when any world point falls in an occupied voxel of `occ` in `box`."""
+    res = occ.shape[0]
+    idx = np.floor((box.world_to_box(points) / box.extents + 0.5) * res).astype(np.int64)
+    inside = np.all((idx >= 0) & (idx < res), axis=1)
+    ii = idx[inside]
+    return bool(occ[ii[:, 0], ii[:, 1], ii[:, 2]].any())
+
+
+def solids_collide(box_a: OrientedBox, occ_a: np.ndarray, box_b: OrientedBox, occ_b: np.ndarray) -> bool:
+    """Returns True when two placed solids intersect (tested both ways at voxel resolution)."""
+    return _hits(_occupied_points(box_a, occ_a), box_b, occ_b) or _hits(_occupied_points(box_b, occ_b), box_a, occ_a)
+
+
+def support_item(obj: PlacedObject, occ: np.ndarray, rng: np.random.Generator,
+                 min_gap: float = 0.08, min_cover: float = 0.6) -> OrientedBox | None:
+    """Returns a small box resting on a support of `obj` inside its bounding box, or None.
+
+    A footprint is drawn inside the object's footprint; within its voxel columns of the solid
+    grid `occ`, a support is a level occupied under at least `min_cover` of the footprint with
+    free space above it across the whole footprint (a table or cabinet top, a seat, a
+    mattress, a shelf; not a rod or a lamp arm), or the floor beneath the object where the
+    columns are free from the floor up to such a level (under a table or a chair). One support is drawn uniformly; the item's height fits the free gap above it.
+    """
+    ext = obj.box.extents  # (x, y up, z), CAD axes
+    res = occ.shape[0]
+    size = rng.uniform([0.08, 0.04, 0.08], [0.45, 0.35, 0.45])
+    size[[0, 2]] = np.minimum(size[[0, 2]], 0.5 * ext[[0, 2]])
+    dyaw = float(rng.uniform(-0.5, 0.5))
+    c, s = abs(np.cos(dyaw)), abs(np.sin(dyaw))
+    hx, hz = c * size[0] / 2 + s * size[2] / 2, s * size[0] / 2 + c * size[2] / 2
+    if 2 * hx >= ext[0] or 2 * hz >= ext[2]:
+        return None
+    cx = float(rng.uniform(-ext[0] / 2 + hx, ext[0] / 2 - hx))
+    cz = float(rng.uniform(-ext[2] / 2 + hz, ext[2] / 2 - hz))
+
+    def cols(center: float, half: float, e: float) -> slice:
+        lo = int(np.clip(np.floor(((center - half) / e + 0.5) * res), 0, res - 1))
+        hi = int(np.clip(np.floor(((center + half) / e + 0.5) * res), 0, res - 1))
+        return slice(lo, hi + 1)
+
+    column = occ[cols(cx, hx, ext[0]), :, cols(cz, hz, ext[2])]
+    occupied = column.any(axis=(0, 2))  # (res,) per height level
+    cover = column.mean(axis=(0, 2))  # share of the footprint's columns occupied per level
+    vy = ext[1] / res
+    supports = []  # (level j: the item rests on top of level j; -1 = the floor, free gap in m)
+    for j in range(-1, res):
+        if (j >= 0 and cover[j] < min_cover) or (j + 1 < res and occupied[j + 1]):
+            continue
+        above = occupied[j + 1:]
+        if not above.any():
+            if j == -1:
+                continue  # nothing above: an item on the open floor, not on or under the object
+            gap = np.inf
+        else:
+            first = j + 1 + int(np.argmax(above))
+            if j == -1 and cover[first] < min_cover:
+                continue  # beneath a rod or an arm, not under a top
+            gap = (first - j - 1) * vy
+        if gap >= min_gap:
+            supports.append((j, gap))
+    if not supports:
+        return None
+    j, gap = supports[int(rng.integers(len(supports)))]
+    height = float(min(size[1], 0.85 * gap))
+    local = np.array([cx, -ext[1] / 2 + (j + 1) * vy + height / 2, cz])
+    yaw = obj.yaw + dyaw
+    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1.0]])
+    return OrientedBox.from_matrix(obj.box.center + obj.box.rotation @ local,
+                                   np.array([size[0], height, size[2]]), rz @ _B)
+
+
 def layout_room(
     meshes: list[tuple[str, trimesh.Trimesh, str]],
     rng: np.random.Generator,
@@ -149,7 +246,7 @@ def layout_room(
     """Returns a room with the given objects placed (those that fit) and its scene mesh.
 
     meshes: (synset, mesh in CAD frame in metres centred on its bounding box, source tag) per
-    object, in placement order.
+    object, tables are placed first, then the others in the given order.
     """
     sx = float(rng.uniform(*config.size_x))
     sy = float(rng.uniform(*config.size_y))
@@ -158,17 +255,47 @@ def layout_room(
     polys: list[np.ndarray] = []
     cl = config.clearance
 
-    def fits(poly: np.ndarray) -> bool:
+    solids: list[np.ndarray] = []  # per placed object, solid_grid of its mesh
+
+    def fits(poly: np.ndarray, allow: int = -1) -> bool:
         if poly.min() < cl / 2 or poly[:, 0].max() > sx - cl / 2 or poly[:, 1].max() > sy - cl / 2:
             return False
-        return not any(_overlap(poly, p) for p in polys)
+        return not any(_overlap(poly, p) for i, p in enumerate(polys) if i != allow)
 
-    for synset, mesh, source in meshes:
+    # tables first, so that chairs drawn for the room can be tucked under them
+    order = sorted(range(len(meshes)), key=lambda i: meshes[i][0] != _TABLE)
+    for synset, mesh, source in (meshes[i] for i in order):
         ext = mesh.bounding_box.extents  # CAD frame (x, y up, z)
         half = np.array([ext[0] / 2 + cl / 2, ext[2] / 2 + cl / 2])
+        occ = solid_grid(mesh, config.collision_res)
+        tables = [p for p in placed if p.synset == _TABLE]
+        tuck = synset in _TUCKABLE and bool(tables) and rng.random() < config.p_tucked
         chosen = None
-        for _ in range(config.tries):
+        for attempt in range(config.tries):
             r = rng.random()
+            if tuck and attempt < config.tries // 3:
+                # pushed under a table: facing one of its sides, the front part of the
+                # footprint under the top; the solids (not the footprints) must stay apart
+                tb = tables[int(rng.integers(len(tables)))]
+                side = int(rng.integers(4))
+                axis, sign = (0, 2)[side // 2], (1.0, -1.0)[side % 2]
+                normal = sign * tb.box.rotation[:2, axis]
+                tangent = tb.box.rotation[:2, 2 - axis]
+                reach = max(tb.box.extents[2 - axis] / 2 - ext[0] / 2, 0.0)
+                overlap = rng.uniform(0.15, 0.7) * ext[2]
+                xy = (tb.box.center[:2] + normal * (tb.box.extents[axis] / 2 + ext[2] / 2 - overlap)
+                      + tangent * rng.uniform(-reach, reach))
+                yaw = float(np.arctan2(normal[0], -normal[1]) + rng.uniform(-0.15, 0.15))
+                poly = _footprint(xy, half, yaw)
+                if not fits(poly, allow=tb.index):
+                    continue
+                c, s = np.cos(yaw), np.sin(yaw)
+                rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+                box = OrientedBox.from_matrix(np.array([xy[0], xy[1], ext[1] / 2]), ext, rz @ _B)
+                if solids_collide(box, occ, tb.box, solids[tb.index]):
+                    continue
+                chosen = (xy, yaw, "tucked", poly)
+                break
             if r < config.p_wall:
                 wall = int(rng.integers(4))
                 gap = rng.uniform(*config.wall_gap)
@@ -211,6 +338,7 @@ def layout_room(
         rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
         box = OrientedBox.from_matrix(np.array([xy[0], xy[1], ext[1] / 2]), ext, rz @ _B)
         polys.append(poly)
+        solids.append(occ)
         placed.append(PlacedObject(len(placed), synset, mesh, box, float(yaw), kind, source))
 
     # clutter: small boxes on the floor, not annotated, not overlapping objects
@@ -228,21 +356,15 @@ def layout_room(
                 polys.append(poly)
                 break
 
-    # small items on flat tops (tables, cabinets, beds, ...): the neighbour clutter that real
-    # crops are full of; boxes resting on the object's bounding-box top
+    # small items on and under the objects (books on shelves, pillows on beds, boxes under
+    # tables): the neighbour clutter real crops are full of, inside the object's box
     for obj in placed:
-        if obj.synset not in _FLAT_TOPS or rng.random() >= config.p_top_clutter:
+        if rng.random() >= config.p_items:
             continue
-        top = float(obj.box.center[2] + obj.box.extents[1] / 2)
-        for _ in range(int(rng.integers(config.top_clutter[0], config.top_clutter[1] + 1))):
-            ext = rng.uniform([0.06, 0.03, 0.06], [0.3, 0.3, 0.3])
-            ext[[0, 2]] = np.minimum(ext[[0, 2]], 0.45 * obj.box.extents[[0, 2]])
-            local = rng.uniform(-0.5, 0.5, 2) * (obj.box.extents[[0, 2]] - ext[[0, 2]])
-            xy = obj.box.center[:2] + local[0] * obj.box.rotation[:2, 0] + local[1] * obj.box.rotation[:2, 2]
-            yaw = float(obj.yaw + rng.uniform(-0.6, 0.6))
-            c, s = np.cos(yaw), np.sin(yaw)
-            rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-            clutter_boxes.append(OrientedBox.from_matrix([xy[0], xy[1], top + ext[1] / 2], ext, rz @ _B))
+        for _ in range(int(rng.integers(config.items[0], config.items[1] + 1))):
+            item = support_item(obj, solids[obj.index], rng)
+            if item is not None:
+                clutter_boxes.append(item)
 
     verts, faces, labels = structure_mesh(sx, sy, h, config.tile)
     vlist, flist, llist, off = [verts], [faces], [labels], len(verts)

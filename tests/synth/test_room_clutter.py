@@ -1,0 +1,100 @@
+"""Clutter inside object boxes and chairs tucked under tables (synth/scans/room.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from geometry import OrientedBox
+from synth.scans.room import (
+    _B,
+    PlacedObject,
+    RoomConfig,
+    _footprint,
+    _overlap,
+    layout_room,
+    solid_grid,
+    solids_collide,
+    support_item,
+)
+
+TABLE, CHAIR = "04379243", "03001627"
+
+
+def _table(top=(1.2, 0.04, 0.8), height=0.75, leg=0.05) -> trimesh.Trimesh:
+    """A table in the CAD frame (Y up), centred on its bounding box: a top on four legs."""
+    w, t, d = top
+    parts = [trimesh.creation.box([w, t, d], trimesh.transformations.translation_matrix([0, height - t / 2, 0]))]
+    for sx in (-1, 1):
+        for sz in (-1, 1):
+            parts.append(trimesh.creation.box(
+                [leg, height - t, leg],
+                trimesh.transformations.translation_matrix([sx * (w - leg) / 2, (height - t) / 2, sz * (d - leg) / 2])))
+    m = trimesh.util.concatenate(parts)
+    m.apply_translation(-m.bounding_box.centroid)
+    return m
+
+
+def _placed(mesh, center_xy, yaw=0.0, synset=TABLE) -> PlacedObject:
+    ext = mesh.bounding_box.extents
+    c, s = np.cos(yaw), np.sin(yaw)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    box = OrientedBox.from_matrix([center_xy[0], center_xy[1], ext[1] / 2], ext, rz @ _B)
+    return PlacedObject(0, synset, mesh, box, yaw, "free")
+
+
+def test_support_items_rest_on_the_top_or_on_the_floor_beneath_it():
+    table = _placed(_table(), (2.0, 2.0), yaw=0.4)
+    occ = solid_grid(table.mesh_local, 24)
+    rng = np.random.default_rng(0)
+    items = [it for it in (support_item(table, occ, rng) for _ in range(200)) if it is not None]
+    assert len(items) > 100
+    bottoms = np.array([it.center[2] - it.extents[1] / 2 for it in items])
+    tops = np.array([it.center[2] + it.extents[1] / 2 for it in items])
+    on_top = np.isclose(bottoms, 0.75, atol=0.04)
+    beneath = np.isclose(bottoms, 0.0, atol=1e-9)
+    assert on_top.any() and beneath.any()
+    assert np.all(on_top | beneath)  # nothing floats on a leg or in the air
+    assert np.all(tops[beneath] < 0.71)  # under the top, not through it
+    for it in items:  # inside the table's footprint
+        local = table.box.world_to_box(it.corners())
+        assert np.all(np.abs(local[:, [0, 2]]) <= table.box.extents[[0, 2]] / 2 + 1e-6)
+
+
+def test_support_item_skips_a_solid_without_supports():
+    # a thin vertical pole: no level covers the footprint, nothing is above the floor
+    pole = _placed(trimesh.creation.box([0.3, 1.5, 0.3]), (1.0, 1.0))
+    occ = np.zeros((24, 24, 24), bool)
+    occ[11:13, :, 11:13] = True
+    rng = np.random.default_rng(1)
+    assert all(support_item(pole, occ, rng) is None for _ in range(50))
+
+
+def test_solids_collide_sees_a_leg_but_not_the_space_under_the_top():
+    table = _placed(_table(), (2.0, 2.0))
+    occ_t = solid_grid(table.mesh_local, 24)
+    stool = trimesh.creation.box([0.3, 0.4, 0.3])
+    occ_s = solid_grid(stool, 24)
+    under = _placed(stool, (2.0, 2.0), synset=CHAIR)
+    at_leg = _placed(stool, (2.0 + 0.575, 2.0 + 0.375), synset=CHAIR)
+    assert not solids_collide(under.box, occ_s, table.box, occ_t)
+    assert solids_collide(at_leg.box, occ_s, table.box, occ_t)
+
+
+def test_chairs_get_tucked_under_tables_without_intersecting():
+    chair = trimesh.creation.box([0.45, 0.45, 0.45])  # seat-high block: fits under a 0.71 m top
+    meshes = [(CHAIR, chair.copy(), "fresh") for _ in range(4)] + [(TABLE, _table(), "fresh")]
+    tucked = 0
+    for seed in range(6):
+        room = layout_room(meshes, np.random.default_rng([seed, 3]), RoomConfig(p_tucked=1.0))
+        assert room.objects[0].synset == TABLE  # tables are placed first
+        t = room.objects[0]
+        occ_t = solid_grid(t.mesh_local, 24)
+        for o in room.objects[1:]:
+            if o.placement == "tucked":
+                tucked += 1
+                assert not solids_collide(o.box, solid_grid(o.mesh_local, 24), t.box, occ_t)
+                # the chair reaches under the top: the footprints overlap
+                assert _overlap(_footprint(o.box.center[:2], o.box.extents[[0, 2]] / 2, o.yaw),
+                                _footprint(t.box.center[:2], t.box.extents[[0, 2]] / 2, t.yaw))
+    assert tucked >= 3
