@@ -18,10 +18,20 @@ def placement(cad_center: Any, cad_extents: Any, scan_box: OrientedBox) -> np.nd
     """
     center = _vector3(cad_center, "cad_center")
     extents = validate_extents(cad_extents, "cad_extents")
-    to_unit = np.eye(4)
-    to_unit[:3, :3] = np.diag(1.0 / extents)
-    to_unit[:3, 3] = -center / extents
-    return scan_box.matrix() @ to_unit
+    return placements(center[None], extents[None], scan_box)[0]
+
+
+def placements(cad_centers: np.ndarray, cad_extents: np.ndarray, scan_box: OrientedBox) -> np.ndarray:
+    """Returns the (K, 4, 4) transforms of K CADs (centres and extents (K, 3), extents > 0,
+    not checked here) into one scan box: ``placement`` for many matches at once."""
+    centers = np.asarray(cad_centers, dtype=np.float64).reshape(-1, 3)
+    extents = np.asarray(cad_extents, dtype=np.float64).reshape(-1, 3)
+    box = scan_box.matrix()  # (4, 4)
+    out = np.zeros((len(centers), 4, 4))
+    out[:, :3, :3] = box[None, :3, :3] / extents[:, None, :]  # box R S diag(1 / e)
+    out[:, :3, 3] = box[:3, 3] - np.einsum("ij,kj->ki", box[:3, :3], centers / extents)
+    out[:, 3, 3] = 1.0
+    return out
 
 
 def apply_transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -169,7 +169,10 @@ class Encoder(nn.Module):
             occupancy: (B, R, R, R) or (B, 1, R, R, R) floating tensor, 1 = occupied.
             scale: (B, scale_dim) floating tensor (unit-norm box extents).
         """
-        x = self._check_inputs(occupancy, scale)
+        return self._embed(self._check_inputs(occupancy, scale), scale)
+
+    def _embed(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """forward() without its input checks: x (B, 1, R, R, R) float, scale (B, scale_dim)."""
         x = x.contiguous(memory_format=torch.channels_last_3d)  # (B, 1, R, R, R)
         x = self.features(self.input_norm(x))  # (B, C, R/8, R/8, R/8)
         # flatten in (C, D, H, W) order whatever the memory format
@@ -256,14 +259,24 @@ def embed_numpy(
     params = next(encoder.parameters())
     original_device, was_training = params.device, encoder.training
     out = np.empty((n, encoder.config.embed_dim), dtype=np.float32)
+    # moving or re-moding a module walks all its parameters: skip it when nothing changes
+    # (the service calls this once per micro-batch on an encoder already on CPU, in eval)
+    moved = original_device != target
     try:
-        encoder.to(target).eval()
+        if moved:
+            encoder.to(target)
+        if was_training:
+            encoder.eval()
         with torch.inference_mode():
             for start in range(0, n, batch_size):
                 stop = min(start + batch_size, n)
-                occ = torch.from_numpy(occupancy[start:stop]).to(target, torch.float32)
+                # (b, 1, R, R, R) from a bool array and finite scales, both checked above
+                occ = torch.from_numpy(occupancy[start:stop]).to(target, torch.float32).unsqueeze(1)
                 sc = torch.from_numpy(scale[start:stop]).to(target, torch.float32)
-                out[start:stop] = encoder(occ, sc).float().cpu().numpy()
+                out[start:stop] = encoder._embed(occ, sc).float().cpu().numpy()
     finally:
-        encoder.to(original_device).train(was_training)
+        if moved:
+            encoder.to(original_device)
+        if was_training:
+            encoder.train()
     return out

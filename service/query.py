@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from geometry import GridSpec, OrientedBox, placement, scale_vector, voxelize_crop
+from geometry import GridSpec, OrientedBox, scale_vector, voxelize_crop
+from geometry.placement import placements
 from service.errors import InvalidInputError, LimitExceededError
 from service.schemas import (
     Base64Points,
@@ -213,16 +214,15 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
         scores: (Q, k) cosine scores; rows: (Q, k) index rows, -1 where filters left fewer than k.
     """
     out = []
+    records = index.records
     for q, s_row, r_row in zip(queries, scores, rows, strict=True):
-        matches = []
-        for rank, (score, row) in enumerate(zip(s_row, r_row, strict=True), start=1):
-            if row < 0:
-                break
-            rec = index.records[int(row)]
-            matches.append({
-                "cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
-                "score": float(score), "rank": rank,
-                "transform": placement(rec.center, rec.extents, q.box).tolist(),
-            })
-        out.append(matches)
+        hit = [int(r) for r in r_row if r >= 0]  # -1 only at the tail
+        recs = [records[r] for r in hit]
+        transforms = placements(np.array([r.center for r in recs]).reshape(-1, 3),
+                                np.array([r.extents for r in recs]).reshape(-1, 3), q.box).tolist()
+        out.append([
+            {"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
+             "score": float(score), "rank": rank, "transform": transform}
+            for rank, (rec, score, transform) in enumerate(zip(recs, s_row, transforms), start=1)
+        ])
     return out

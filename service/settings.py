@@ -105,8 +105,9 @@ class Settings(BaseSettings):
         return self.cache_dir / f"default-db-{self.default_db_count}-seed{self.default_db_seed}"
 
 
-def get_settings(request: Request) -> Settings:
-    """Returns the settings of the app serving ``request`` (FastAPI dependency)."""
+async def get_settings(request: Request) -> Settings:
+    """Returns the settings of the app serving ``request`` (FastAPI dependency; async, so it
+    runs on the event loop instead of a thread-pool hop per request)."""
     return request.app.state.settings
 
 

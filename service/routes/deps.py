@@ -12,15 +12,18 @@ from service.settings import SettingsDep
 from service.state import ServingIndex
 
 
-def get_serving(request: Request) -> ServingIndex:
-    """Returns the live index snapshot (held for the whole request); 503 before the first index."""
+async def get_serving(request: Request) -> ServingIndex:
+    """Returns the live index snapshot (held for the whole request); 503 before the first index.
+
+    async: FastAPI runs a plain `def` dependency in its thread pool, a thread hop per request
+    for an attribute read."""
     current = request.app.state.holder.current
     if current is None:
         raise NotReadyError(f"no index loaded yet ({request.app.state.startup.describe()})")
     return current
 
 
-def require_admin(
+async def require_admin(
     settings: SettingsDep, authorization: Annotated[str | None, Header()] = None
 ) -> None:
     """Raises 403 when admin is disabled, 401 for a missing or wrong bearer token."""

@@ -105,6 +105,20 @@ def test_placement_maps_cad_box_onto_scan_box():
     del rng
 
 
+def test_placements_of_many_cads_put_each_cad_box_onto_the_scan_box():
+    from geometry.placement import placements
+
+    rng = np.random.default_rng(4)
+    centers, extents = rng.normal(size=(6, 3)), rng.uniform(0.2, 2.0, (6, 3))
+    scan_box = OrientedBox.from_yaw([1.0, -2.0, 0.3], [0.5, 0.8, 1.2], -0.7, up="z")
+    ms = placements(centers, extents, scan_box)
+    assert ms.shape == (6, 4, 4)
+    signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=float) - 0.5
+    for c, e, m in zip(centers, extents, ms, strict=True):
+        np.testing.assert_allclose(apply_transform(m, c + signs * e), scan_box.corners(), atol=1e-12)
+        np.testing.assert_allclose(m[3], [0, 0, 0, 1])
+
+
 def test_voxelize_crop_equals_crop_then_voxelize_with_nan_rows():
     from geometry import voxelize_points
 
