@@ -223,6 +223,6 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
         out.append([
             {"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
              "score": float(score), "rank": rank, "transform": transform}
-            for rank, (rec, score, transform) in enumerate(zip(recs, s_row, transforms), start=1)
+            for rank, (rec, score, transform) in enumerate(zip(recs, s_row[: len(recs)], transforms, strict=True), start=1)
         ])
     return out
