@@ -10,9 +10,12 @@ Prints:
   (voxelise + embed + index + persist), and warm start with the caches and index on disk;
 - /retrieve latency p50/p99 over real HTTP for one voxel object (bit-packed) and for one
   points + box object with 100k points (float32 base64 and JSON list);
-- throughput with 16 concurrent clients (one voxel object per request) as a share of the
-  raw batched encoder throughput (embed_numpy, batch 64, same thread count) measured in the
-  same run.
+- throughput with 16 concurrent clients as a share of the raw batched encoder throughput
+  (embed_numpy, batch 64, same thread count) measured in the same run, once per value of
+  --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
+  objects in one call, as a reconstruction app sends them; Scan2CAD rooms hold ~6-10).
+  The 16 clients are Python threads on the same machine, so their own HTTP cost is counted
+  against the service.
 """
 
 from __future__ import annotations
@@ -81,7 +84,9 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=3049)
     ap.add_argument("--requests", type=int, default=200)
     ap.add_argument("--threads", type=int, default=2, help="CADRET_TORCH_THREADS of the server")
-    ap.add_argument("--seconds", type=float, default=20.0, help="duration of the throughput run")
+    ap.add_argument("--seconds", type=float, default=20.0, help="duration of each throughput run")
+    ap.add_argument("--objects-per-request", default="1,8",
+                    help="comma-separated objects per /retrieve call for the throughput runs")
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
@@ -163,31 +168,42 @@ def main() -> int:
             p50, p99 = percentiles(timed(points_list, max(10, n_pts // 2)))
             print(f"/retrieve points+box 100k points (JSON list): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({max(10, n_pts // 2)})")
 
-        # throughput: 16 concurrent clients, one voxel object per request
-        done = [0]
-        lock = threading.Lock()
-        stop = threading.Event()
+        # throughput: 16 concurrent clients, N voxel objects per request
+        def throughput(per_request: int) -> tuple[float, float]:
+            body = dict(voxel_body, objects=voxel_body["objects"] * per_request)
+            done = [0]
+            lock = threading.Lock()
+            stop = threading.Event()
 
-        def client_loop():
-            with httpx.Client(base_url=base, timeout=60) as c:
-                while not stop.is_set():
-                    if c.post("/retrieve", json=voxel_body).status_code == 200:
-                        with lock:
-                            done[0] += 1
+            def client_loop():
+                with httpx.Client(base_url=base, timeout=60) as c:
+                    while not stop.is_set():
+                        if c.post("/retrieve", json=body).status_code == 200:
+                            with lock:
+                                done[0] += per_request
 
-        workers = [threading.Thread(target=client_loop) for _ in range(16)]
-        for w in workers:
-            w.start()
-        time.sleep(2.0)  # ramp up
-        with lock:
-            start_count, t0 = done[0], time.perf_counter()
-        time.sleep(args.seconds)
-        with lock:
-            served = (done[0] - start_count) / (time.perf_counter() - t0)
-        stop.set()
-        for w in workers:
-            w.join(60)
-        metrics = httpx.get(base + "/metrics").text
+            def batch_stats() -> tuple[float, float]:
+                lines = httpx.get(base + "/metrics").text.splitlines()
+                get = lambda name: float(next(ln for ln in lines if ln.startswith(name)).split()[-1])  # noqa: E731
+                return get("cadret_encoder_batch_size_count"), get("cadret_encoder_batch_size_sum")
+
+            workers = [threading.Thread(target=client_loop) for _ in range(16)]
+            for w in workers:
+                w.start()
+            time.sleep(2.0)  # ramp up
+            with lock:
+                start_count, t0 = done[0], time.perf_counter()
+            c0, s0 = batch_stats()
+            time.sleep(args.seconds)
+            with lock:
+                served = (done[0] - start_count) / (time.perf_counter() - t0)
+            c1, s1 = batch_stats()
+            stop.set()
+            for w in workers:
+                w.join(60)
+            return served, (s1 - s0) / max(c1 - c0, 1.0)
+
+        loads = {int(n): throughput(int(n)) for n in args.objects_per_request.split(",")}
     finally:
         stop_server(proc)
 
@@ -211,12 +227,10 @@ def main() -> int:
         embed_numpy(enc, occ, scale, batch_size=64, device="cpu")
         reps += 1
     raw = reps * 64 / (time.perf_counter() - t)
-    batches = [ln for ln in metrics.splitlines() if ln.startswith("cadret_encoder_batch_size_")]
-    count = float(next(ln for ln in batches if ln.startswith("cadret_encoder_batch_size_count")).split()[-1])
-    total = float(next(ln for ln in batches if ln.startswith("cadret_encoder_batch_size_sum")).split()[-1])
-    print(f"throughput, 16 concurrent clients: {served:.1f} objects/s (mean encoder batch {total / count:.1f})")
     print(f"raw batched encoder (batch 64, {args.threads} threads): {raw:.1f} objects/s")
-    print(f"service / raw encoder: {100 * served / raw:.0f}%")
+    for per_request, (served, mean_batch) in loads.items():
+        print(f"throughput, 16 concurrent clients, {per_request} object(s) per request: {served:.1f} "
+              f"objects/s (mean encoder batch {mean_batch:.1f}) = {100 * served / raw:.0f}% of the raw encoder")
     return 0
 
 
