@@ -8,6 +8,11 @@ thread pool is the only parallelism, so 2 cores are never oversubscribed). While
 runs, new requests queue up and form the next batch, so under load batches fill by
 themselves. Items are grouped by encoder: during an index swap, a request is always embedded
 by the encoder of the index snapshot it holds.
+
+An item may carry a `Search` (its index snapshot, k and filters): the worker thread then also
+searches, with one FAISS call for all items of the batch that share an index and k and have
+no filter, so the event loop never runs a search and a batch of B one-object requests costs
+one encoder call plus one search call.
 """
 
 from __future__ import annotations
@@ -24,12 +29,60 @@ import numpy as np
 EmbedFn = Callable[[object, np.ndarray, np.ndarray], np.ndarray]
 
 
+@dataclass(frozen=True)
+class Search:
+    """What to search for an item's embeddings: ``index.search(emb, k, allowed=, excluded=)``."""
+
+    index: object
+    k: int
+    allowed: np.ndarray | None = None
+    excluded: np.ndarray | None = None
+
+
 @dataclass
 class _Item:
     encoder: object
     occupancy: np.ndarray  # (n, R, R, R) bool
     scale: np.ndarray  # (n, 3) float32
     future: asyncio.Future = field(repr=False)
+    search: Search | None = None
+
+
+def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale: np.ndarray,
+                      items: list[_Item]) -> list:
+    """Runs in the encoder thread: one encoder call, then the items' searches, unfiltered ones
+    grouped into one call per (index, k). Returns per item its embeddings, or
+    (embeddings, scores, rows) when it asked for a search, or the exception its search raised."""
+    emb = embed_fn(encoder, occ, scale)
+    bounds = np.cumsum([0] + [len(i.occupancy) for i in items])
+    out: list = [emb[bounds[j]:bounds[j + 1]] for j in range(len(items))]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for j, item in enumerate(items):
+        s = item.search
+        if s is None:
+            continue
+        if s.allowed is None and s.excluded is None:
+            groups.setdefault((id(s.index), s.k), []).append(j)
+        else:
+            try:
+                out[j] = (out[j], *s.index.search(out[j], s.k, allowed=s.allowed, excluded=s.excluded))
+            except Exception as exc:  # this item's own search: only its request fails
+                out[j] = exc
+    for members in groups.values():
+        s = items[members[0]].search
+        queries = np.concatenate([out[j] for j in members], axis=0)
+        try:
+            scores, rows = s.index.search(queries, s.k)
+        except Exception as exc:
+            for j in members:
+                out[j] = exc
+            continue
+        start = 0
+        for j in members:
+            n = len(out[j])
+            out[j] = (out[j], scores[start:start + n], rows[start:start + n])
+            start += n
+    return out
 
 
 class MicroBatcher:
@@ -88,14 +141,16 @@ class MicroBatcher:
                 item.future.set_exception(RuntimeError("service is shutting down"))
         self._executor.shutdown(wait=False, cancel_futures=True)
 
-    async def embed(self, encoder: object, occupancy: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """Returns the (n, E) embeddings of ``occupancy`` (n, R, R, R) bool and ``scale`` (n, 3)."""
+    async def embed(self, encoder: object, occupancy: np.ndarray, scale: np.ndarray,
+                    search: Search | None = None):
+        """Returns the (n, E) embeddings of ``occupancy`` (n, R, R, R) bool and ``scale`` (n, 3);
+        with ``search``, (embeddings, scores (n, k), rows (n, k)) of ``search.index.search``."""
         if self._queue is None:
             raise RuntimeError("MicroBatcher.start() was not called")
         future = asyncio.get_running_loop().create_future()
         self._inflight += 1
         try:
-            await self._queue.put(_Item(encoder, occupancy, np.asarray(scale, np.float32), future))
+            await self._queue.put(_Item(encoder, occupancy, np.asarray(scale, np.float32), future, search))
             return await future
         finally:
             self._inflight -= 1
@@ -153,8 +208,9 @@ class MicroBatcher:
         scale = np.concatenate([i.scale for i in live], axis=0)  # (B, 3)
         start = time.perf_counter()
         try:
-            emb = await loop.run_in_executor(self._executor, self.embed_fn, live[0].encoder, occ, scale)
-        except Exception as exc:  # the encoder failed: every waiting request learns why
+            results = await loop.run_in_executor(
+                self._executor, _embed_and_search, self.embed_fn, live[0].encoder, occ, scale, live)
+        except Exception as exc:  # the encoder or a search failed: every waiting request learns why
             for item in live:
                 if not item.future.done():
                     item.future.set_exception(exc)
@@ -162,9 +218,10 @@ class MicroBatcher:
         self.calls += 1
         if self.on_batch is not None:
             self.on_batch(len(occ), time.perf_counter() - start)
-        offset = 0
-        for item in live:
-            n = len(item.occupancy)
-            if not item.future.done():
-                item.future.set_result(emb[offset : offset + n])
-            offset += n
+        for item, result in zip(live, results, strict=True):
+            if item.future.done():
+                continue
+            if isinstance(result, Exception):
+                item.future.set_exception(result)
+            else:
+                item.future.set_result(result)

@@ -8,6 +8,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 
 from geometry import GridSpec
+from service.batcher import Search
 from service.errors import LimitExceededError
 from service.query import query_grid, ranked_matches, search_filters
 from service.routes.deps import ServingDep
@@ -57,8 +58,9 @@ async def retrieve(
     queries = await asyncio.to_thread(grids) if has_points else grids()
     occ = np.stack([q.occupancy for q in queries])  # (Q, R, R, R)
     scale = np.stack([q.scale for q in queries]).astype(np.float32)  # (Q, 3)
-    emb = await request.app.state.batcher.embed(serving.encoder, occ, scale)  # (Q, E)
-    scores, rows = serving.index.search(emb, body.top_k, allowed=allowed, excluded=excluded)
+    # embedded and searched in the encoder thread, with the other requests of its micro-batch
+    search = Search(serving.index, body.top_k, allowed, excluded)
+    _, scores, rows = await request.app.state.batcher.embed(serving.encoder, occ, scale, search)
     request.app.state.metrics.objects.inc(len(queries))
 
     per_query = ranked_matches(serving.index, queries, scores, rows)

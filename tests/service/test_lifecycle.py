@@ -109,18 +109,32 @@ def test_concurrent_requests_are_batched(make_settings, cad_db, db_ids, helpers)
         vox = helpers.cad_voxels(cad_db, cad_id)
         objects.append(helpers.packed_object(vox.occupancy, vox.scale))
 
+    searches = []
+
     async def run():
         async with app.router.lifespan_context(app):
             await asyncio.to_thread(app.state.startup.finished.wait, 60)
+            index = app.state.holder.current.index
+            real_search = index.search
+
+            def counting_search(*args, **kwargs):
+                searches.append(len(args[0]))
+                return real_search(*args, **kwargs)
+
+            index.search = counting_search  # the real FAISS search, counted
             transport = httpx.ASGITransport(app=app)
+            bodies = [{"objects": [o], "top_k": 1} for o in objects]
+            # one filtered request in the crowd: searched on its own, the others together
+            bodies.append({"objects": [objects[0]], "top_k": 1, "exclude": [db_ids[0]]})
             async with httpx.AsyncClient(transport=transport, base_url="http://t") as http:
-                responses = await asyncio.gather(
-                    *[http.post("/retrieve", json={"objects": [o], "top_k": 1}) for o in objects]
-                )
+                responses = await asyncio.gather(*[http.post("/retrieve", json=b) for b in bodies])
             return responses, app.state.batcher.calls
 
     responses, calls = asyncio.run(run())
     assert all(r.status_code == 200 for r in responses)
-    assert [r.json()["results"][0]["matches"][0]["cad_id"] for r in responses] == db_ids[:16]
-    assert calls < 16  # 16 concurrent requests shared encoder calls
+    top = [r.json()["results"][0]["matches"][0]["cad_id"] for r in responses]
+    assert top[:16] == db_ids[:16]
+    assert top[16] != db_ids[0]  # the exclusion held inside a shared batch
+    assert calls < 17  # 17 concurrent requests shared encoder calls
+    assert sum(searches) == 17 and len(searches) < 17  # and FAISS calls
     assert os.cpu_count() and np.isfinite(calls)
