@@ -14,14 +14,15 @@ Prints:
   (embed_numpy, batch 64, same thread count) measured in the same run, once per value of
   --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
   objects in one call, as a reconstruction app sends them; Scan2CAD rooms hold ~6-10).
-  The 16 clients are Python threads on the same machine, so their own HTTP cost is counted
-  against the service.
+  The 16 clients are Python threads on the same machine (httpx, the body encoded once), so
+  their own HTTP cost is counted against the service.
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
+import json
 import os
 import shutil
 import socket
@@ -171,6 +172,10 @@ def main() -> int:
         # throughput: 16 concurrent clients, N voxel objects per request
         def throughput(per_request: int) -> tuple[float, float]:
             body = dict(voxel_body, objects=voxel_body["objects"] * per_request)
+            # encoded once: a client sends bytes; re-encoding the JSON per request would
+            # charge the in-box clients' json.dumps to the service
+            payload = json.dumps(body).encode()
+            headers = {"content-type": "application/json"}
             done = [0]
             lock = threading.Lock()
             stop = threading.Event()
@@ -178,7 +183,7 @@ def main() -> int:
             def client_loop():
                 with httpx.Client(base_url=base, timeout=60) as c:
                     while not stop.is_set():
-                        if c.post("/retrieve", json=body).status_code == 200:
+                        if c.post("/retrieve", content=payload, headers=headers).status_code == 200:
                             with lock:
                                 done[0] += per_request
 
