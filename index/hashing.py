@@ -2,29 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import threading
 from pathlib import Path
 
 from cadret.atomic import write_text_atomic
-
-_CHUNK = 1 << 20
-
-
-def sha256_bytes(data: bytes) -> str:
-    """Returns the hex sha256 of ``data``."""
-    return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: Path | str) -> str:
-    """Returns the hex sha256 of the file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
+from cadret.digest import sha256_bytes, sha256_file  # noqa: F401  (index.hashing API)
 
 
 class FileHasher:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import fcntl
-import hashlib
 import io
 import json
 import os
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from cadret.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
+from cadret.digest import sha256_bytes
 from index.faiss_index import CadIndex, CadRecord
 
 STORE_FORMAT = 1
@@ -108,10 +108,6 @@ class StoredIndex:
     path: Path
 
 
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
-
-
 class IndexStore:
     """A folder of versioned, checksummed index builds with a `CURRENT` pointer."""
 
@@ -173,14 +169,14 @@ class IndexStore:
     ) -> StoredIndex:
         """Writes ``index`` as a new version; moves `CURRENT` to it when ``make_current``."""
         now = _dt.datetime.now(_dt.UTC)
-        tag = _sha256(f"{catalog_hash}:{checkpoint_hash}:{index.index_type}".encode())[:8]
+        tag = sha256_bytes(f"{catalog_hash}:{checkpoint_hash}:{index.index_type}".encode())[:8]
         blobs: dict[str, bytes] = {}
         blobs["index.faiss"] = index.faiss_bytes()
         buf = io.BytesIO()
         np.save(buf, index.embeddings.astype(np.float32))
         blobs["embeddings.npy"] = buf.getvalue()
         blobs["idmap.json"] = json.dumps([r.to_json() for r in index.records]).encode("utf-8")
-        files = {n: {"sha256": _sha256(b), "bytes": len(b)} for n, b in blobs.items()}
+        files = {n: {"sha256": sha256_bytes(b), "bytes": len(b)} for n, b in blobs.items()}
 
         with self._locked():
             version = f"{now.strftime('%Y%m%dT%H%M%S%fZ')}-{tag}"
@@ -285,7 +281,7 @@ class IndexStore:
                 data = path.read_bytes()
             except FileNotFoundError:
                 raise IndexCorruptError(path, "missing") from None
-            if _sha256(data) != meta["sha256"]:
+            if sha256_bytes(data) != meta["sha256"]:
                 raise IndexCorruptError(path, "checksum mismatch (file damaged)")
             blobs[name] = data
 

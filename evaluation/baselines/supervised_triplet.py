@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from cadret.digest import sha256_file
 from evaluation.baselines.base import MethodResult
 from evaluation.baselines.training import (
     FAST_ARCH,
     as_tensors,
-    file_digest,
     key_parts,
     random_shift,
     trained_result,
@@ -93,7 +93,7 @@ def score(benchmark, context) -> MethodResult:
     train = benchmark.load_split("train")
     key = key_parts(
         NAME, benchmark, context, steps=context.steps, batch=context.train_batch, lr=LEARNING_RATE,
-        margin=MARGIN, ground_truth=file_digest(benchmark.scans_dir / "evaluation.json"),
+        margin=MARGIN, ground_truth=sha256_file(benchmark.scans_dir / "evaluation.json"),
     )
     notes = {"supervision": "train-split scan-CAD associations"}
     return trained_result(benchmark, context, NAME, key, lambda: _train(benchmark, context, train), notes)

@@ -17,18 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cadret.digest import sha256_file
 from evaluation.baselines.base import MethodResult, cosine_scores
 
 FAST_ARCH = "fast"  # the lean CPU architecture keeps every baseline to about a minute
-
-
-def file_digest(path: Path) -> str:
-    """Returns the sha256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def ids_digest(ids) -> str:
@@ -69,7 +61,7 @@ def key_parts(name: str, benchmark, context, **parts) -> dict:
     """
     return {
         "method": name, "arch": FAST_ARCH, "seed": context.seed,
-        "train_crops": file_digest(benchmark.train_crop_file),
+        "train_crops": sha256_file(benchmark.train_crop_file),
         "cads": ids_digest(benchmark.cad_ids), "resolution": benchmark.resolution, **parts,
     }
 

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import math
 
+from cadret.digest import sha256_file
 from evaluation.baselines.base import MethodResult
 from evaluation.baselines.training import (
     FAST_ARCH,
-    file_digest,
     ids_digest,
     key_parts,
     trained_result,
@@ -45,7 +45,7 @@ def train_proxy(benchmark, context, scans, database) -> dict:
     from model.proxy import ProxyConfig
     from model.proxy.similarity import SOURCES, combine
 
-    key = f"{file_digest(benchmark.train_crop_file)}-{len(scans)}-{ids_digest(benchmark.cad_ids)}"
+    key = f"{sha256_file(benchmark.train_crop_file)}-{len(scans)}-{ids_digest(benchmark.cad_ids)}"
     if key not in _PROXY_MEMO:
         config = ProxyConfig()
         full = context.train_subset == 0

@@ -1,15 +1,18 @@
 """Writers of the real datasets' file formats (ScanNet scenes, Scan2CAD, crop files, JSON).
 
 Every writer is byte-deterministic (fixed zip timestamps, sorted JSON keys where the format
-allows, fixed float formatting) and atomic (`cadret.atomic.atomic_write`).
+allows, fixed float formatting) and atomic (`cadret.atomic.atomic_write`). A multi-file output
+appears whole or not at all (`staged_folder`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
+import os
+import shutil
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -94,10 +97,24 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
                 zf.writestr(info, buf.getvalue(), compresslevel=6)
 
 
-def sha256_file(path: Path) -> str:
-    """Returns the hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+@contextmanager
+def staged_folder(out_dir: Path, subdir: str):
+    """Yields a fresh staging folder `<out parent>/.<out name>.partial` holding `subdir`.
+
+    On a clean exit the staging folder is renamed onto `out_dir` (which must be absent or
+    empty); on any exception, interruption included, it is removed, so a crashed run never
+    leaves a folder that could look complete.
+    """
+    staging = out_dir.parent / f".{out_dir.name}.partial"
+    if staging.exists():
+        shutil.rmtree(staging)
+    (staging / subdir).mkdir(parents=True)
+    try:
+        yield staging
+        if out_dir.exists():
+            out_dir.rmdir()  # empty (the callers check before any work)
+        os.replace(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+

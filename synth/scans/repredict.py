@@ -41,11 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cadret.digest import sha256_file
 from geometry import GridSpec, OrientedBox
 from geometry.voxelize import voxel_indices
 from synth.scans import predicted
 from synth.scans.crops import Crop
-from synth.scans.output import sha256_file, write_json, write_npz
+from synth.scans.output import staged_folder, write_json, write_npz
 
 METHOD = "cadret.synth.scans.repredict/1"
 SPLITS = ("train", "val", "test")
@@ -233,19 +234,10 @@ def repredict_scans(
         raise ValueError("`--out` must differ from `--scans`")
 
     t0 = time.perf_counter()
-    staging = out_dir.parent / f".{out_dir.name}.partial"
-    if staging.exists():
-        shutil.rmtree(staging)
-    (staging / "crops").mkdir(parents=True)
-    try:
+    # the manifest is written last inside the staging folder; the rename publishes it whole
+    with staged_folder(out_dir, "crops") as staging:
         manifest = _repredict_into(src_dir, staging, source, int(seed), splits, link, workers,
                                    mask_outside, progress)
-        if out_dir.exists():
-            out_dir.rmdir()  # empty (checked above)
-        os.replace(staging, out_dir)  # the manifest is already in: the folder appears complete
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     manifest["_timing_s"] = {"total": round(time.perf_counter() - t0, 3)}
     return manifest
 

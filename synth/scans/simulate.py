@@ -16,7 +16,6 @@ end, so an interrupted run never leaves a folder with a manifest.
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -24,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from cadret.digest import sha256_file
 from synth.pool import worker_pool
 from synth.scans.annotate import SCALE_TAU, TOP_K, rank_ground_truth, similarity_matrix
-from synth.scans.output import sha256_file, write_json, write_npz
+from synth.scans.output import staged_folder, write_json, write_npz
 from synth.scans.presets import (
     CATEGORY_SYNSETS,
     DEFAULT_SCENES,
@@ -174,21 +174,15 @@ def run_scans(
         raise ValueError(f"synth.cads has no procedural family for: {', '.join(missing)}")
 
     t0 = time.perf_counter()
-    staging = out_dir.parent / f".{out_dir.name}.partial"
-    if staging.exists():
-        shutil.rmtree(staging)
-    (staging / "scans").mkdir(parents=True)
-    try:
-        manifest = _simulate_into(staging, out_dir, database, cfg, scenes, seed, protocol, boxes,
+    # a crashed or interrupted run leaves nothing behind that could look complete
+    with staged_folder(out_dir, "scans") as staging:
+        manifest = _simulate_into(staging, database, cfg, scenes, seed, protocol, boxes,
                                   preset, workers, progress, t0)
-    except BaseException:
-        # a crashed or interrupted run leaves nothing behind that could look complete
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    manifest["_timing_s"]["total"] = round(time.perf_counter() - t0, 2)
     return manifest
 
 
-def _simulate_into(staging: Path, out_dir: Path, database: dict, cfg: ScanConfig, scenes: int,
+def _simulate_into(staging: Path, database: dict, cfg: ScanConfig, scenes: int,
                    seed: int, protocol: str, boxes: str, preset: str, workers: int,
                    progress: bool, t0: float) -> dict:
 
@@ -280,11 +274,7 @@ def _simulate_into(staging: Path, out_dir: Path, database: dict, cfg: ScanConfig
         "altered_objects": sum(1 for _, o in objects if o["source"] != "fresh"),
     }
     write_json(staging / "manifest.json", manifest)  # last: the run is complete
-    if out_dir.exists():
-        out_dir.rmdir()  # empty (checked above)
-    os.replace(staging, out_dir)
-    manifest["_timing_s"] = {"database": round(t_db, 2), "scenes": round(t_scenes, 2),
-                             "total": round(time.perf_counter() - t0, 2)}
+    manifest["_timing_s"] = {"database": round(t_db, 2), "scenes": round(t_scenes, 2)}
     return manifest
 
 

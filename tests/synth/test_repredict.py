@@ -56,7 +56,7 @@ def test_two_runs_are_byte_identical_whatever_the_worker_count(tiny_seen_scans, 
 
 
 def test_training_data_and_ground_truth_are_the_source_bytes(tiny_seen_scans, rp_pred, tmp_path):
-    from synth.scans.output import sha256_file
+    from cadret.digest import sha256_file
     from synth.scans.repredict import repredict_scans
 
     for name in COPIED:
