@@ -21,7 +21,9 @@ services:
       CADRET_CACHE_DIR: /var/lib/cadret
       CADRET_CHECKPOINT: ${CADRET_CHECKPOINT:-/opt/cadret/checkpoints/default}
       # pin the thread pools to the CPUs given to the container (see `cpus` below)
-      CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-2}
+      # 2 single-threaded encoder workers beat 1 worker with 2 torch threads (docs/benchmarks/service.md)
+      CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-2}
+      CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-1}
       CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
       CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}
       CADRET_LOG_LEVEL: ${CADRET_LOG_LEVEL:-info}

@@ -11,11 +11,15 @@ Prints:
 - /retrieve latency p50/p99 over real HTTP for one voxel object (bit-packed) and for one
   points + box object with 100k points (float32 base64 and JSON list);
 - throughput with 16 concurrent clients as a share of the raw batched encoder throughput
-  (embed_numpy, batch 64, same thread count) measured in the same run, once per value of
+  measured in the same run: embed_numpy at batch 64 in four set-ups (eager or frozen
+  encoder; one caller with 2 torch threads, or 2 callers with 1 thread each); the share is
+  taken of the best of the four, so no set-up flatters the service. Once per value of
   --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
   objects in one call, as a reconstruction app sends them; Scan2CAD rooms hold ~6-10).
   The 16 clients are Python threads on the same machine (httpx, the body encoded once), so
-  their own HTTP cost is counted against the service.
+  their own HTTP cost is counted against the service. When `wrk` (a C load generator) is
+  on PATH, the same loads run again through bench/wrk_retrieve.sh (16 connections), whose
+  client costs ~3% of a core: the service's figure with the client's CPU mostly taken out.
 """
 
 from __future__ import annotations
@@ -84,7 +88,8 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/cadret-bench-service"))
     ap.add_argument("--count", type=int, default=3049)
     ap.add_argument("--requests", type=int, default=200)
-    ap.add_argument("--threads", type=int, default=2, help="CADRET_TORCH_THREADS of the server")
+    ap.add_argument("--threads", type=int, default=1, help="CADRET_TORCH_THREADS of the server")
+    ap.add_argument("--workers", type=int, default=2, help="CADRET_ENCODER_WORKERS of the server")
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of each throughput run")
     ap.add_argument("--objects-per-request", default="1,8",
                     help="comma-separated objects per /retrieve call for the throughput runs")
@@ -111,6 +116,7 @@ def main() -> int:
     env = dict(os.environ)
     env.update(
         CADRET_CAD_ROOT=str(db), CADRET_CACHE_DIR=str(cache), CADRET_TORCH_THREADS=str(args.threads),
+        CADRET_ENCODER_WORKERS=str(args.workers),
         CADRET_FAISS_THREADS="1", CADRET_MAX_BATCH="64", CADRET_MAX_WAIT_MS="2", CADRET_LOG_LEVEL="warning",
     )
     env.pop("CADRET_CHECKPOINT", None)
@@ -209,33 +215,70 @@ def main() -> int:
             return served, (s1 - s0) / max(c1 - c0, 1.0)
 
         loads = {int(n): throughput(int(n)) for n in args.objects_per_request.split(",")}
+        wrk_loads = {}
+        if shutil.which("wrk"):
+            for n in loads:
+                out = subprocess.run(
+                    ["bash", str(REPO / "bench" / "wrk_retrieve.sh"), base, "16", str(int(args.seconds)), str(n)],
+                    capture_output=True, text=True, check=True,
+                ).stdout
+                line = next(ln for ln in out.splitlines() if ln.startswith("Requests/sec:"))
+                wrk_loads[n] = float(line.split()[1]) * n
     finally:
         stop_server(proc)
 
-    # raw batched encoder throughput, same threads, server stopped (same machine, same run)
+    # raw batched encoder throughput on the same cores, server stopped (same machine, same run)
     import torch
 
-    from model.encoder import embed_numpy
+    from model.checkpoint import load_checkpoint
+    from model.encoder import FrozenEncoder, embed_numpy
     from service.defaults import resolve_checkpoint
     from service.settings import Settings
 
-    torch.set_num_threads(args.threads)
-    from model.checkpoint import load_checkpoint
-
     loaded = load_checkpoint(resolve_checkpoint(Settings(cache_dir=cache)))
-    enc = loaded.encoder.eval()
+    eager = loaded.encoder.eval()
+    frozen = FrozenEncoder(eager)
     occ = np.repeat(vox.occupancy[None], 64, axis=0)
     scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
-    embed_numpy(enc, occ, scale, batch_size=64, device="cpu")
-    reps, t = 0, time.perf_counter()
-    while time.perf_counter() - t < 10.0:
-        embed_numpy(enc, occ, scale, batch_size=64, device="cpu")
-        reps += 1
-    raw = reps * 64 / (time.perf_counter() - t)
-    print(f"raw batched encoder (batch 64, {args.threads} threads): {raw:.1f} objects/s")
+    cores = args.threads * args.workers
+
+    def raw_throughput(encoder, callers: int, seconds: float = 8.0) -> float:
+        counts = [0] * callers
+        stop = threading.Event()
+
+        def call(i: int) -> None:
+            torch.set_num_threads(cores // callers)
+            embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
+            while not stop.is_set():
+                embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
+                counts[i] += 64
+
+        threads = [threading.Thread(target=call, args=(i,)) for i in range(callers)]
+        for t in threads:
+            t.start()
+        time.sleep(1.0)  # warm-up
+        start, t0 = sum(counts), time.perf_counter()
+        time.sleep(seconds)
+        done = (sum(counts) - start) / (time.perf_counter() - t0)
+        stop.set()
+        for t in threads:
+            t.join()
+        return done
+
+    raws = {}
+    for name, encoder in (("eager", eager), ("frozen", frozen)):
+        for callers in sorted({1, cores}):
+            raws[f"{name}, {callers} caller(s) x {cores // callers} torch thread(s)"] = raw_throughput(encoder, callers)
+    for name, value in raws.items():
+        print(f"raw batched encoder (batch 64, {name}): {value:.1f} objects/s")
+    raw = max(raws.values())
+    print(f"raw batched encoder, best of the above: {raw:.1f} objects/s")
     for per_request, (served, mean_batch) in loads.items():
         print(f"throughput, 16 concurrent clients, {per_request} object(s) per request: {served:.1f} "
-              f"objects/s (mean encoder batch {mean_batch:.1f}) = {100 * served / raw:.0f}% of the raw encoder")
+              f"objects/s (mean encoder batch {mean_batch:.1f}) = {100 * served / raw:.0f}% of the best raw encoder")
+    for per_request, served in wrk_loads.items():
+        print(f"throughput, wrk 16 connections, {per_request} object(s) per request: {served:.1f} "
+              f"objects/s = {100 * served / raw:.0f}% of the best raw encoder")
     return 0
 
 

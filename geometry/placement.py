@@ -24,13 +24,24 @@ def placement(cad_center: Any, cad_extents: Any, scan_box: OrientedBox) -> np.nd
 def placements(cad_centers: np.ndarray, cad_extents: np.ndarray, scan_box: OrientedBox) -> np.ndarray:
     """Returns the (K, 4, 4) transforms of K CADs (centres and extents (K, 3), extents > 0,
     not checked here) into one scan box: ``placement`` for many matches at once."""
-    centers = np.asarray(cad_centers, dtype=np.float64).reshape(-1, 3)
-    extents = np.asarray(cad_extents, dtype=np.float64).reshape(-1, 3)
-    box = scan_box.matrix()  # (4, 4)
-    out = np.zeros((len(centers), 4, 4))
-    out[:, :3, :3] = box[None, :3, :3] / extents[:, None, :]  # box R S diag(1 / e)
-    out[:, :3, 3] = box[:3, 3] - np.einsum("ij,kj->ki", box[:3, :3], centers / extents)
-    out[:, 3, 3] = 1.0
+    centers = np.asarray(cad_centers, dtype=np.float64).reshape(1, -1, 3)
+    extents = np.asarray(cad_extents, dtype=np.float64).reshape(1, -1, 3)
+    return batch_placements(centers, extents, scan_box.matrix()[None])[0]
+
+
+def batch_placements(cad_centers: np.ndarray, cad_extents: np.ndarray, box_matrices: np.ndarray) -> np.ndarray:
+    """Returns the (Q, K, 4, 4) transforms of K CADs per scan box into Q scan boxes.
+
+    Args:
+        cad_centers, cad_extents: (Q, K, 3) CAD boxes (extents > 0, not checked here).
+        box_matrices: (Q, 4, 4) ``OrientedBox.matrix()`` of each scan box.
+    """
+    q, k = cad_centers.shape[:2]
+    out = np.zeros((q, k, 4, 4))
+    out[:, :, :3, :3] = box_matrices[:, None, :3, :3] / cad_extents[:, :, None, :]  # box R S diag(1 / e)
+    out[:, :, :3, 3] = box_matrices[:, None, :3, 3] - np.einsum(
+        "qij,qkj->qki", box_matrices[:, :3, :3], cad_centers / cad_extents)
+    out[:, :, 3, 3] = 1.0
     return out
 
 

@@ -155,6 +155,9 @@ class CadIndex:
                 raise ValueError(f"`records` holds cad_id {record.cad_id!r} twice")
             self._row_of[record.cad_id] = row
         self._synsets = np.array([r.synset for r in self.records], dtype=object)
+        # (N, 3) float64 each: the CADs' normalised-mesh boxes, row-aligned (for placements)
+        self.centers = np.array([r.center for r in self.records], dtype=np.float64).reshape(-1, 3)
+        self.extents = np.array([r.extents for r in self.records], dtype=np.float64).reshape(-1, 3)
         self.index_type = index_type
         if faiss_index is None:
             faiss_index = _make_faiss(self.embeddings, index_type, hnsw_m, ivf_nlist)

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ARCHS", "EncoderConfig", "Encoder", "embed_numpy"]
+__all__ = ["ARCHS", "EncoderConfig", "Encoder", "FrozenEncoder", "embed_numpy"]
 
 
 @dataclass(frozen=True)
@@ -217,8 +217,58 @@ def _resolve_device(device: str | torch.device | None) -> torch.device:
     return torch.device(device)
 
 
+class FrozenEncoder:
+    """An eval-mode ``Encoder`` frozen into one TorchScript graph, for serving.
+
+    ``torch.jit.trace`` + ``torch.jit.freeze`` (BatchNorm folded into the convolutions, the
+    weights constants). The point is the GIL: an eager forward returns to Python between its
+    ~40 operators and must take the GIL back each time, so an encoder thread next to a busy
+    event loop waits for the loop at every operator (8.6 ms -> 200 ms per batch of 8 when
+    the loop holds the GIL; docs/benchmarks/service.md). A frozen forward is one call that
+    runs the whole graph in C++. Embeddings equal the eager ones to float32 rounding
+    (tests/model/test_encoder.py). The graph shares the tensors that were not folded (the
+    head) with ``encoder``: freeze a network that is done training, and do not change it.
+
+    Args:
+        encoder: the network; traced on its own device, in eval mode, without gradients.
+    """
+
+    def __init__(self, encoder: Encoder) -> None:
+        if not isinstance(encoder, Encoder):
+            raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
+        if encoder.training:
+            raise ValueError("`encoder` must be in eval mode (call .eval()) to be frozen")
+        self.config = encoder.config
+        self.device = next(encoder.parameters()).device
+        r = encoder.config.resolution
+        example = (
+            torch.zeros(2, 1, r, r, r, device=self.device),
+            torch.full((2, encoder.config.scale_dim), 0.5, device=self.device),
+        )
+        with torch.no_grad():
+            traced = torch.jit.trace(_Unchecked(encoder).eval(), example, check_trace=False)
+            self._graph = torch.jit.freeze(traced)
+            for _ in range(3):  # the profiling executor settles its graph in the first calls
+                self._graph(*example)
+
+    def _embed(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """``Encoder._embed``: x (B, 1, R, R, R) float, scale (B, scale_dim) -> (B, E)."""
+        return self._graph(x, scale)
+
+
+class _Unchecked(nn.Module):
+    """``Encoder._embed`` as a module's forward, for tracing."""
+
+    def __init__(self, encoder: Encoder) -> None:
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        return self.encoder._embed(x, scale)
+
+
 def embed_numpy(
-    encoder: Encoder,
+    encoder: Encoder | FrozenEncoder,
     occupancy: np.ndarray,
     scale: np.ndarray,
     batch_size: int = 64,
@@ -227,14 +277,15 @@ def embed_numpy(
     """Return the embeddings (N, E) float32 of N grids, in eval mode and without gradient.
 
     Args:
-        encoder: the network; its training mode and device are restored afterwards.
+        encoder: the network; its training mode and device are restored afterwards. A
+            ``FrozenEncoder`` runs where it was frozen (``device`` must agree).
         occupancy: (N, R, R, R) bool array.
         scale: (N, scale_dim) finite floating array.
         batch_size: objects per forward pass.
         device: where to run; None = CUDA when available, else CPU.
     """
-    if not isinstance(encoder, Encoder):
-        raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
+    if not isinstance(encoder, Encoder | FrozenEncoder):
+        raise ValueError(f"`encoder` must be an Encoder or FrozenEncoder, got {type(encoder).__name__}")
     r, sd = encoder.config.resolution, encoder.config.scale_dim
     occupancy = np.asarray(occupancy)
     scale = np.asarray(scale)
@@ -256,8 +307,13 @@ def embed_numpy(
         raise ValueError(f"`batch_size` must be an int >= 1, got {batch_size!r}")
 
     target = _resolve_device(device)
-    params = next(encoder.parameters())
-    original_device, was_training = params.device, encoder.training
+    if isinstance(encoder, FrozenEncoder):
+        here = encoder.device
+        if target.type != here.type or target.index not in (None, here.index):
+            raise ValueError(f"`device` {target} differs from the FrozenEncoder's device {encoder.device}")
+        original_device, was_training = target, False
+    else:
+        original_device, was_training = next(encoder.parameters()).device, encoder.training
     out = np.empty((n, encoder.config.embed_dim), dtype=np.float32)
     # moving or re-moding a module walks all its parameters: skip it when nothing changes
     # (the service calls this once per micro-batch on an encoder already on CPU, in eval)

@@ -85,11 +85,28 @@ def configure_threads(settings: Settings) -> None:
     )
 
 
+def thread_pinner(settings: Settings):
+    """Returns ``pin(kind)`` setting torch's ("encoder") or FAISS's ("search") thread count in
+    the calling thread, for the encoder threads that run both (service/batcher.py)."""
+    import torch
+
+    from index.faiss_index import set_faiss_threads
+
+    def pin(kind: str) -> None:
+        if kind == "encoder":
+            torch.set_num_threads(settings.torch_threads)
+        else:
+            set_faiss_threads(settings.faiss_threads)
+
+    return pin
+
+
 def _embed(encoder, occupancy, scale):
-    """The batcher's encoder call: (B, R, R, R) bool, (B, 3) -> (B, E) float32."""
+    """The batcher's encoder call: (B, R, R, R) bool, (B, 3) -> (B, E) float32, on the device
+    the (frozen) encoder lives on."""
     from model.encoder import embed_numpy
 
-    return embed_numpy(encoder, occupancy, scale, batch_size=max(1, len(occupancy)), device="cpu")
+    return embed_numpy(encoder, occupancy, scale, batch_size=max(1, len(occupancy)), device=encoder.device)
 
 
 def _startup(app: FastAPI) -> None:
@@ -138,13 +155,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         configure_threads(settings)
-        log.info("threads: torch %d, faiss %d", settings.torch_threads, settings.faiss_threads)
+        log.info(
+            "threads: %d encoder workers x %d torch threads, faiss %d",
+            settings.encoder_workers, settings.torch_threads, settings.faiss_threads,
+        )
         batcher = MicroBatcher(
             _embed,
             max_batch=settings.max_batch,
             max_wait_ms=settings.max_wait_ms,
             on_batch=lambda n, s: (metrics.batch_size.observe(n), metrics.batch_seconds.observe(s)),
             thread_init=lambda: configure_threads(settings),
+            workers=settings.encoder_workers,
+            pin_threads=thread_pinner(settings),
         )
         await batcher.start()
         app.state.batcher = batcher

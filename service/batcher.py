@@ -3,11 +3,17 @@
 Requests put their grids on a queue; one worker takes the first waiting item, then keeps
 collecting until ``max_batch`` objects are gathered, ``max_wait_ms`` has passed, or every
 request waiting for an embedding is already in hand (a lone request never waits), and runs
-the encoder once, in a single dedicated thread (the event loop stays free, and torch's own
-thread pool is the only parallelism, so 2 cores are never oversubscribed). While the encoder
-runs, new requests queue up and form the next batch, so under load batches fill by
-themselves. Items are grouped by encoder: during an index swap, a request is always embedded
-by the encoder of the index snapshot it holds.
+the encoder once, in one of ``workers`` dedicated encoder threads (the event loop stays free).
+A batch is only collected when a worker is free, so while every worker runs, new requests
+queue up and form the next batch: under load batches fill by themselves. Items are grouped
+by encoder: during an index swap, a request is always embedded by the encoder of the index
+snapshot it holds.
+
+Why several workers: on CPU, W single-threaded encoder calls running side by side embed
+1.3-2.3x more objects per second than one call with W torch threads (measured on 2 cores,
+batches of 4-64; docs/benchmarks/service.md). A torch parallel region waits at its barrier
+for its slowest thread, so any thread that loses its core to the event loop stalls the whole
+call; independent workers only slow down one at a time.
 
 An item may carry a `Search` (its index snapshot, k and filters): the worker thread then also
 searches, with one FAISS call for all items of the batch that share an index and k and have
@@ -49,11 +55,19 @@ class _Item:
 
 
 def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale: np.ndarray,
-                      items: list[_Item]) -> list:
+                      items: list[_Item], pin_threads: Callable[[str], None] | None = None) -> list:
     """Runs in the encoder thread: one encoder call, then the items' searches, unfiltered ones
     grouped into one call per (index, k). Returns per item its embeddings, or
-    (embeddings, scores, rows) when it asked for a search, or the exception its search raised."""
+    (embeddings, scores, rows) when it asked for a search, or the exception its search raised.
+
+    ``pin_threads("encoder")`` / ``pin_threads("search")`` run before each part: torch and
+    FAISS write the same OpenMP thread count of the calling thread (measured: a torch call
+    resets what faiss.omp_set_num_threads set), so each is pinned right before it runs."""
+    if pin_threads is not None:
+        pin_threads("encoder")
     emb = embed_fn(encoder, occ, scale)
+    if pin_threads is not None and any(i.search is not None for i in items):
+        pin_threads("search")
     bounds = np.cumsum([0] + [len(i.occupancy) for i in items])
     out: list = [emb[bounds[j]:bounds[j + 1]] for j in range(len(items))]
     groups: dict[tuple[int, int], list[int]] = {}
@@ -93,7 +107,9 @@ class MicroBatcher:
         max_batch: most objects per encoder call (a single larger request runs alone).
         max_wait_ms: longest time the first item of a batch waits for company.
         on_batch: called with (objects, seconds) after each encoder call (metrics).
-        thread_init: run once in the encoder thread (thread counts are per thread in OpenMP).
+        thread_init: run once in each encoder thread (thread counts are per thread in OpenMP).
+        workers: encoder threads, i.e. encoder calls that may run at the same time.
+        pin_threads: called with "encoder" / "search" in the encoder thread before each part.
     """
 
     def __init__(
@@ -103,7 +119,11 @@ class MicroBatcher:
         max_wait_ms: float = 2.0,
         on_batch: Callable[[int, float], None] | None = None,
         thread_init: Callable[[], None] | None = None,
+        workers: int = 1,
+        pin_threads: Callable[[str], None] | None = None,
     ) -> None:
+        if workers < 1:
+            raise ValueError(f"`workers` must be >= 1, got {workers}")
         if max_batch < 1:
             raise ValueError(f"`max_batch` must be >= 1, got {max_batch}")
         if max_wait_ms < 0:
@@ -112,19 +132,25 @@ class MicroBatcher:
         self.max_batch = int(max_batch)
         self.max_wait = float(max_wait_ms) / 1000.0
         self.on_batch = on_batch
+        self.workers = int(workers)
+        self.pin_threads = pin_threads
         self.calls = 0  # encoder calls made (for tests and benchmarks)
+        self.max_concurrent = 0  # most encoder calls that ran at the same time (for tests)
         self._inflight = 0  # embed() calls waiting for their result
         self._queue: asyncio.Queue[_Item] | None = None
         self._task: asyncio.Task | None = None
+        self._free: asyncio.Semaphore | None = None  # free encoder workers
         self._executor = ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="cadret-encoder", initializer=thread_init
+            max_workers=self.workers, thread_name_prefix="cadret-encoder", initializer=thread_init
         )
-        self._pending: list[_Item] = []
+        self._pending: list[_Item] = []  # taken from the queue, not yet in a batch
+        self._running: dict[asyncio.Task, list[_Item]] = {}  # batches in the encoder threads
 
     async def start(self) -> None:
         """Starts the worker on the running event loop."""
         if self._task is None:
             self._queue = asyncio.Queue()
+            self._free = asyncio.Semaphore(self.workers)
             self._task = asyncio.get_running_loop().create_task(self._run())
 
     async def stop(self) -> None:
@@ -136,7 +162,10 @@ class MicroBatcher:
             except asyncio.CancelledError:
                 pass
             self._task = None
-        for item in self._pending:
+        for task in list(self._running):
+            task.cancel()
+        waiting = self._pending + [i for batch in self._running.values() for i in batch]
+        for item in waiting:
             if not item.future.done():
                 item.future.set_exception(RuntimeError("service is shutting down"))
         self._executor.shutdown(wait=False, cancel_futures=True)
@@ -157,31 +186,49 @@ class MicroBatcher:
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
-        queue = self._queue
-        if queue is None:
+        queue, free = self._queue, self._free
+        if queue is None or free is None:
             raise RuntimeError("MicroBatcher.start() was not called")
         while True:
-            if not self._pending:
-                self._pending.append(await queue.get())
-            deadline = loop.time() + self.max_wait
-            # gather company for the first item until the batch is full or the wait is over
-            while self._count(self._pending[0].encoder) < self.max_batch:
-                if len(self._pending) >= self._inflight:
-                    break  # every waiting request is in hand: waiting longer only adds latency
-                try:
-                    self._pending.append(queue.get_nowait())
-                    continue
-                except asyncio.QueueEmpty:
-                    pass
-                remaining = deadline - loop.time()
-                if remaining <= 0:
-                    break
-                try:
-                    self._pending.append(await asyncio.wait_for(queue.get(), remaining))
-                except TimeoutError:
-                    break
+            await free.acquire()  # a batch is collected only when a worker can take it
+            try:
+                if not self._pending:
+                    self._pending.append(await queue.get())
+                await self._gather(loop, queue)
+            except BaseException:
+                free.release()
+                raise
             batch = self._take_batch()
-            await self._process(loop, batch)
+            task = loop.create_task(self._process(loop, batch))
+            self._running[task] = batch
+            self.max_concurrent = max(self.max_concurrent, len(self._running))
+            task.add_done_callback(self._finished)
+
+    def _finished(self, task: asyncio.Task) -> None:
+        self._running.pop(task, None)
+        if self._free is not None:
+            self._free.release()
+
+    async def _gather(self, loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> None:
+        """Adds company for the first pending item until the batch is full, the wait is over,
+        or every request waiting for an embedding (and not already in an encoder) is in hand."""
+        deadline = loop.time() + self.max_wait
+        while self._count(self._pending[0].encoder) < self.max_batch:
+            in_encoders = sum(len(b) for b in self._running.values())
+            if len(self._pending) >= self._inflight - in_encoders:
+                break  # waiting longer only adds latency
+            try:
+                self._pending.append(queue.get_nowait())
+                continue
+            except asyncio.QueueEmpty:
+                pass
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                break
+            try:
+                self._pending.append(await asyncio.wait_for(queue.get(), remaining))
+            except TimeoutError:
+                break
 
     def _count(self, encoder: object) -> int:
         return sum(len(i.occupancy) for i in self._pending if i.encoder is encoder)
@@ -209,7 +256,8 @@ class MicroBatcher:
         start = time.perf_counter()
         try:
             results = await loop.run_in_executor(
-                self._executor, _embed_and_search, self.embed_fn, live[0].encoder, occ, scale, live)
+                self._executor, _embed_and_search, self.embed_fn, live[0].encoder, occ, scale, live,
+                self.pin_threads)
         except Exception as exc:  # the encoder or a search failed: every waiting request learns why
             for item in live:
                 if not item.future.done():

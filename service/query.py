@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry import GridSpec, OrientedBox, scale_vector, voxelize_crop
-from geometry.placement import placements
+from geometry.placement import batch_placements
+from readers.shapenet import resolve_category
 from service.errors import InvalidInputError, LimitExceededError
 from service.schemas import (
     Base64Points,
@@ -113,7 +114,7 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
                 f"grid), got {len(raw)}",
                 f"{field}.voxels.packed",
             )
-        occ = np.unpackbits(np.frombuffer(raw, dtype=np.uint8)).astype(bool).reshape(r, r, r)
+        occ = np.unpackbits(np.frombuffer(raw, dtype=np.uint8)).view(bool).reshape(r, r, r)  # 0/1 bytes
     else:  # pragma: no cover - the schema admits nothing else
         raise InvalidInputError(f"{field}.voxels: unsupported encoding", f"{field}.voxels")
     if not occ.any():
@@ -185,8 +186,6 @@ def search_filters(body: RetrieveRequest, index, version: str) -> tuple[np.ndarr
     Raises:
         InvalidInputError: a category that is unknown, or has no CAD in the index.
     """
-    from readers.shapenet import resolve_category
-
     allowed = None
     if body.categories is not None:
         known = index.categories()
@@ -209,20 +208,24 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
     """Returns per query its matches {cad_id, synset, category, score, rank, transform}.
 
     Args:
-        index: the searched CadIndex (its ``records`` give ids, categories and CAD boxes).
+        index: the searched CadIndex (its ``records`` give ids and categories, its
+            ``centers`` / ``extents`` the CAD boxes).
         queries: the Q query grids (their boxes place the CADs).
         scores: (Q, k) cosine scores; rows: (Q, k) index rows, -1 where filters left fewer than k.
     """
-    out = []
+    rows = np.asarray(rows)
+    safe = np.where(rows >= 0, rows, 0)  # -1 only at the tail: placed, then dropped below
+    boxes = np.stack([q.box.matrix() for q in queries])  # (Q, 4, 4)
+    transforms = batch_placements(index.centers[safe], index.extents[safe], boxes).tolist()  # (Q, k, 4, 4)
     records = index.records
-    for q, s_row, r_row in zip(queries, scores, rows, strict=True):
-        hit = [int(r) for r in r_row if r >= 0]  # -1 only at the tail
-        recs = [records[r] for r in hit]
-        transforms = placements(np.array([r.center for r in recs]).reshape(-1, 3),
-                                np.array([r.extents for r in recs]).reshape(-1, 3), q.box).tolist()
-        out.append([
-            {"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
-             "score": float(score), "rank": rank, "transform": transform}
-            for rank, (rec, score, transform) in enumerate(zip(recs, s_row[: len(recs)], transforms, strict=True), start=1)
-        ])
+    out = []
+    for r_row, s_row, t_row in zip(rows.tolist(), scores.tolist(), transforms, strict=True):
+        matches = []
+        for rank, (row, score, transform) in enumerate(zip(r_row, s_row, t_row, strict=True), start=1):
+            if row < 0:
+                break
+            rec = records[row]
+            matches.append({"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
+                            "score": score, "rank": rank, "transform": transform})
+        out.append(matches)
     return out

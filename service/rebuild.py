@@ -197,6 +197,7 @@ def build_serving_index(
     from index.build import load_or_build
     from index.store import IndexStore
     from model.checkpoint import load_checkpoint
+    from model.encoder import FrozenEncoder
     from service.state import ServingIndex
 
     loaded = load_checkpoint(checkpoint)
@@ -214,7 +215,8 @@ def build_serving_index(
     )
     store = IndexStore(settings.index_dir)
     built = result is not None
-    encoder = loaded.encoder
+    # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
+    encoder = FrozenEncoder(loaded.encoder)
     serving = ServingIndex(
         index=stored.index,
         manifest=stored.manifest,

@@ -30,8 +30,8 @@ def _default_cache_dir() -> Path:
     return Path.cwd() / "cache"
 
 
-def _default_torch_threads() -> int:
-    # leave a core for the event loop and FAISS on small machines
+def _default_encoder_workers() -> int:
+    # one single-threaded encoder worker per core, at most 4 (see service/batcher.py)
     return max(1, min(4, (os.cpu_count() or 1)))
 
 
@@ -64,7 +64,13 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     index_type: Literal["flat", "hnsw", "ivf"] = "flat"
-    torch_threads: int = Field(default_factory=_default_torch_threads, ge=1)
+    encoder_workers: int = Field(
+        default_factory=_default_encoder_workers, ge=1,
+        description="encoder threads serving /retrieve (encoder calls that run side by side)",
+    )
+    torch_threads: int = Field(
+        1, ge=1, description="torch threads of each encoder worker and of the index build"
+    )
     faiss_threads: int = Field(1, ge=1)
     max_batch: int = Field(64, ge=1, description="most objects in one encoder call")
     max_wait_ms: float = Field(2.0, ge=0.0, description="longest wait to fill an encoder batch")

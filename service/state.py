@@ -21,7 +21,7 @@ class ServingIndex:
 
     index: CadIndex
     manifest: Manifest
-    encoder: object  # model.encoder.Encoder, in eval mode
+    encoder: object  # model.encoder.FrozenEncoder of the checkpoint that embedded the index
     checkpoint_path: Path
     checkpoint_record: dict
     cad_root: Path

@@ -5,14 +5,15 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
+from pydantic_core import to_json
 
 from geometry import GridSpec
 from service.batcher import Search
 from service.errors import LimitExceededError
 from service.query import query_grid, ranked_matches, search_filters
 from service.routes.deps import ServingDep
-from service.schemas import ErrorResponse, Match, ObjectResult, RetrieveRequest, RetrieveResponse
+from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
 from service.settings import Settings, SettingsDep
 
 router = APIRouter(tags=["retrieve"])
@@ -42,8 +43,14 @@ def _check_limits(body: RetrieveRequest, settings: Settings) -> None:
 )
 async def retrieve(
     body: RetrieveRequest, request: Request, settings: SettingsDep, serving: ServingDep
-) -> RetrieveResponse:
-    """Embeds every object and searches the index; all objects are answered by one index version."""
+) -> Response:
+    """Embeds every object and searches the index; all objects are answered by one index version.
+
+    The answer is written as JSON once, by pydantic-core from plain dicts of the
+    RetrieveResponse shape (tests/service/test_retrieve.py validates it against the model):
+    returning a Response spares FastAPI's re-validation and re-serialisation of every match,
+    and pydantic-core writes the 16 floats of each transform 7x faster than json.dumps
+    (docs/benchmarks/service.md)."""
     _check_limits(body, settings)
     allowed, excluded = search_filters(body, serving.index, serving.version)
     spec = GridSpec(resolution=serving.manifest.resolution, padding=serving.manifest.padding)
@@ -64,5 +71,5 @@ async def retrieve(
     request.app.state.metrics.objects.inc(len(queries))
 
     per_query = ranked_matches(serving.index, queries, scores, rows)
-    results = [ObjectResult(matches=[Match(**m) for m in ms]) for ms in per_query]
-    return RetrieveResponse(index_version=serving.version, results=results)
+    answer = {"index_version": serving.version, "results": [{"matches": ms} for ms in per_query]}
+    return Response(to_json(answer), media_type="application/json")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from model.encoder import Encoder, EncoderConfig, embed_numpy
+from model.encoder import Encoder, EncoderConfig, FrozenEncoder, embed_numpy
 
 R = 32
 ARCH_NAMES = ["paper", "fast"]
@@ -181,6 +181,46 @@ def test_embed_numpy_rejects_bad_input(occ, scale, match):
         embed_numpy(enc, occ, scale)
     with pytest.raises(ValueError, match="batch_size"):
         embed_numpy(enc, np.zeros((1, R, R, R), bool), np.zeros((1, 3), np.float32), 0)
+
+
+def _shipped_encoder() -> Encoder:
+    from pathlib import Path
+
+    from model.checkpoint import load_checkpoint
+
+    return load_checkpoint(Path(__file__).resolve().parents[2] / "checkpoints" / "default").encoder.eval()
+
+
+@pytest.mark.parametrize("source", ["fresh paper", "fresh fast", "shipped checkpoint"])
+def test_frozen_encoder_embeds_like_the_eager_one_at_any_batch_size(source):
+    """The serving graph (BatchNorm folded into the convolutions) gives the eager embeddings,
+    for trained BatchNorm statistics too, at batch sizes other than the traced one."""
+    if source == "shipped checkpoint":
+        enc = _shipped_encoder()
+    else:
+        torch.manual_seed(1)
+        enc = Encoder(EncoderConfig(source.split()[1])).eval()
+    frozen = FrozenEncoder(enc)
+    occ, scale = _blobs(65, seed=20), _scales(65, seed=21)
+    eager = embed_numpy(enc, occ, scale, batch_size=64)
+    for batch in (1, 3, 64):
+        got = embed_numpy(frozen, occ, scale, batch_size=batch, device="cpu")
+        assert got.shape == (65, 128) and got.dtype == np.float32
+        np.testing.assert_allclose(got, eager, atol=2e-5)
+    assert frozen.config == enc.config and frozen.device.type == "cpu"
+
+
+def test_frozen_encoder_needs_eval_mode_and_runs_where_it_was_frozen():
+    enc = Encoder(EncoderConfig("fast"))
+    with pytest.raises(ValueError, match="eval mode"):
+        FrozenEncoder(enc.train())
+    with pytest.raises(ValueError, match="must be an Encoder"):
+        FrozenEncoder(object())
+    frozen = FrozenEncoder(enc.eval())
+    with pytest.raises(ValueError, match="differs from the FrozenEncoder's device"):
+        embed_numpy(frozen, _blobs(1, seed=1), _scales(1, seed=1), device="meta")
+    out = embed_numpy(frozen, _blobs(2, seed=3), _scales(2, seed=3), device="cpu")
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-5)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
@@ -87,9 +88,22 @@ def test_threads_pinned(make_client):
     import faiss
     import torch
 
-    client = make_client(torch_threads=1, faiss_threads=2)
-    encoder_thread = client.app.state.batcher._executor
-    assert encoder_thread.submit(torch.get_num_threads).result() == 1
+    client = make_client(torch_threads=1, faiss_threads=2, encoder_workers=2)
+    workers = client.app.state.batcher._executor
+    together = threading.Barrier(2, timeout=20)
+
+    pin = client.app.state.batcher.pin_threads
+
+    def in_worker():
+        together.wait()  # both encoder threads at once: two distinct threads
+        pin("encoder")
+        torch_threads = torch.get_num_threads()
+        pin("search")  # torch and FAISS share the thread's OpenMP count: pinned before each use
+        return threading.get_ident(), torch_threads, faiss.omp_get_max_threads()
+
+    seen = [f.result() for f in [workers.submit(in_worker) for _ in range(2)]]
+    assert len({ident for ident, _, _ in seen}) == 2
+    assert [(t, f) for _, t, f in seen] == [(1, 2), (1, 2)]
     assert client.portal.call(lambda: faiss.omp_get_max_threads()) == 2  # the event loop thread
     client = make_client(torch_threads=2, faiss_threads=1)
     assert client.app.state.batcher._executor.submit(torch.get_num_threads).result() == 2

@@ -126,3 +126,30 @@ def test_category_filter_and_exclusions(client, cad_db, db_ids, helpers):
     only = [i for i in db_ids if i.startswith(synset)]
     none_left = _post(client, [obj], top_k=5, categories=[synset], exclude=only)["results"][0]["matches"]
     assert none_left == []
+
+
+def test_answer_is_the_declared_schema_and_each_transform_is_its_placement(client, cad_db, db_ids, helpers):
+    """The route writes its JSON by hand (no FastAPI re-validation): it must still be exactly a
+    RetrieveResponse, and every batched transform must equal geometry.placement of its match."""
+    from geometry import OrientedBox
+    from geometry.placement import placement
+    from service.schemas import RetrieveResponse
+
+    vox = helpers.cad_voxels(cad_db, db_ids[3])
+    box = OrientedBox.from_yaw([0.3, -1.0, 2.0], vox.extents * 1.7, 1.1, up="z")
+    pts = helpers.voxel_center_points(vox.occupancy, vox.extents * 1.7, box.rotation, box.center)
+    boxed = {"points": pts.tolist(), "box": {"center": box.center.tolist(), "extents": box.extents.tolist(),
+                                             "rotation": {"yaw": 1.1, "up": "z"}}}
+    objects = [helpers.packed_object(vox.occupancy, vox.scale), boxed]
+    response = client.post("/retrieve", json={"objects": objects, "top_k": 4})
+    assert response.status_code == 200 and response.headers["content-type"] == "application/json"
+    parsed = RetrieveResponse.model_validate_json(response.content)
+    assert parsed.model_dump(mode="json") == response.json()  # nothing extra, nothing missing
+    index = client.app.state.holder.current.index
+    own_frame = OrientedBox(np.zeros(3), np.asarray(vox.scale) / np.linalg.norm(vox.scale), np.eye(3))
+    for result, scan_box in zip(parsed.results, (own_frame, box), strict=True):
+        assert [m.rank for m in result.matches] == [1, 2, 3, 4]
+        for m in result.matches:
+            rec = index.record(m.cad_id)
+            assert (m.synset, m.category) == (rec.synset, rec.category)
+            assert np.allclose(m.transform, placement(rec.center, rec.extents, scan_box), atol=1e-9)

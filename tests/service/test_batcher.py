@@ -1,0 +1,89 @@
+"""The micro-batcher on its own: batches form under load, several encoder workers run side by
+side, each item gets its own rows back, and a failing call fails only its batch."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import numpy as np
+import pytest
+
+from service.batcher import MicroBatcher
+
+R = 4
+
+
+def _grids(n: int, value: int) -> tuple[np.ndarray, np.ndarray]:
+    occ = np.zeros((n, R, R, R), bool)
+    occ[:, 0, 0, 0] = True
+    scale = np.full((n, 3), float(value), np.float32)  # the scale tags each request's rows
+    return occ, scale
+
+
+def _run(batcher: MicroBatcher, requests: list[tuple[np.ndarray, np.ndarray]]):
+    async def main():
+        await batcher.start()
+        try:
+            return await asyncio.gather(*[batcher.embed("enc", o, s) for o, s in requests],
+                                        return_exceptions=True)
+        finally:
+            await batcher.stop()
+
+    return asyncio.run(main())
+
+
+def test_two_workers_run_two_encoder_calls_at_the_same_time():
+    both_inside = threading.Barrier(2, timeout=20)  # passes only if two calls overlap
+    sizes = []
+
+    def embed(encoder, occ, scale):
+        sizes.append(len(occ))
+        both_inside.wait()
+        return scale.copy()  # (B, 3): each row carries its request's tag
+
+    batcher = MicroBatcher(embed, max_batch=2, max_wait_ms=0, workers=2)
+    out = _run(batcher, [_grids(2, v) for v in (1, 2)])
+    assert batcher.max_concurrent == 2 and batcher.calls == 2 and sizes == [2, 2]
+    for tag, emb in zip((1, 2), out, strict=True):
+        assert emb.shape == (2, 3) and np.all(emb == tag)
+
+
+def test_one_worker_never_overlaps_and_batches_the_queue():
+    running, overlaps, sizes = [0], [0], []
+    lock = threading.Lock()
+
+    def embed(encoder, occ, scale):
+        with lock:
+            running[0] += 1
+            overlaps[0] = max(overlaps[0], running[0])
+        threading.Event().wait(0.02)
+        sizes.append(len(occ))
+        with lock:
+            running[0] -= 1
+        return scale.copy()
+
+    batcher = MicroBatcher(embed, max_batch=64, max_wait_ms=5, workers=1)
+    requests = [_grids(1 + (v % 3), v) for v in range(12)]
+    out = _run(batcher, requests)
+    assert overlaps[0] == 1 and batcher.max_concurrent == 1
+    assert batcher.calls < 12 and sum(sizes) == sum(len(o) for o, _ in requests)  # shared calls
+    for (occ, _), tag, emb in zip(requests, range(12), out, strict=True):
+        assert emb.shape == (len(occ), 3) and np.all(emb == tag)  # each request got its own rows
+
+
+def test_a_failing_call_fails_its_batch_and_the_workers_go_on():
+    def embed(encoder, occ, scale):
+        if np.any(scale == 13):
+            raise RuntimeError("encoder broke on this batch")
+        return scale.copy()
+
+    batcher = MicroBatcher(embed, max_batch=1, max_wait_ms=0, workers=2)
+    out = _run(batcher, [_grids(1, v) for v in (12, 13, 14)])
+    assert np.all(out[0] == 12) and np.all(out[2] == 14)
+    assert isinstance(out[1], RuntimeError) and "broke" in str(out[1])
+
+
+def test_bad_worker_count_is_rejected():
+    with pytest.raises(ValueError, match="`workers` must be >= 1"):
+        MicroBatcher(lambda *a: None, workers=0)
