@@ -133,8 +133,13 @@ def register_error_handlers(app: FastAPI) -> None:
             {"field": format_loc(e.get("loc", ())), "message": str(e.get("msg", ""))}
             for e in errors[:20]
         ]
-        kind = "malformed_json" if first.get("type") == "json_invalid" else "invalid_request"
-        return error_json(422, kind, f"{field}: {first.get('msg')}", field, details=details)
+        if first.get("type") == "json_invalid":
+            # pydantic puts the character offset where a field would be: ("body", 13)
+            where = [x for x in first.get("loc", ()) if isinstance(x, int)]
+            at = f" at character {where[-1]}" if where else ""
+            message = f"body: not valid JSON{at} ({first.get('msg')})"
+            return error_json(422, "malformed_json", message, "body", details=[{"field": "body", "message": message}])
+        return error_json(422, "invalid_request", f"{field}: {first.get('msg')}", field, details=details)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -112,7 +112,9 @@ def test_body_too_large_is_413(make_client):
 def test_malformed_json_and_wrong_methods(client):
     response = client.post("/retrieve", content=b"{not json", headers={"content-type": "application/json"})
     assert response.status_code == 422
-    assert response.json()["error"]["code"] == "malformed_json"
+    error = response.json()["error"]
+    assert error["code"] == "malformed_json" and error["field"] == "body"
+    assert error["message"].startswith("body: not valid JSON at character 1")
     assert client.get("/retrieve").status_code == 405
     assert client.get("/cads/00000000/nothing").status_code == 404
     assert client.get("/nowhere").json()["error"]["status"] == 404
