@@ -61,33 +61,11 @@ class StartupState:
         return f"startup: {self.stage}"
 
 
-def configure_threads(settings: Settings) -> None:
-    """Pins torch's and FAISS's thread counts (never the libraries' all-cores defaults).
-
-    OpenMP keeps these counts per thread, so this runs in every thread that embeds or
-    searches: the event loop, the encoder thread, the startup and rebuild threads.
-    """
-    import torch
-
-    from index.faiss_index import set_faiss_threads
-
-    torch.set_num_threads(settings.torch_threads)
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:
-        pass  # already set in this process (only allowed once)
-    set_faiss_threads(settings.faiss_threads)
-    log.debug(
-        "threads (%s): torch %d, faiss %d",
-        threading.current_thread().name,
-        settings.torch_threads,
-        settings.faiss_threads,
-    )
-
-
 def thread_pinner(settings: Settings):
     """Returns ``pin(kind)`` setting torch's ("encoder") or FAISS's ("search") thread count in
-    the calling thread, for the encoder threads that run both (service/batcher.py)."""
+    the calling thread. The two libraries write the same OpenMP count of a thread (a torch call
+    resets what FAISS set), so the encoder threads, which run both, pin each right before use
+    (service/batcher.py)."""
     import torch
 
     from index.faiss_index import set_faiss_threads
@@ -99,6 +77,29 @@ def thread_pinner(settings: Settings):
             set_faiss_threads(settings.faiss_threads)
 
     return pin
+
+
+def configure_threads(settings: Settings) -> None:
+    """Pins torch's and FAISS's thread counts (never the libraries' all-cores defaults).
+
+    OpenMP keeps these counts per thread, so this runs in every thread that embeds or
+    searches: the event loop, the encoder threads, the startup and rebuild threads.
+    """
+    import torch
+
+    pin = thread_pinner(settings)
+    pin("encoder")
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass  # already set in this process (only allowed once)
+    pin("search")
+    log.debug(
+        "threads (%s): torch %d, faiss %d",
+        threading.current_thread().name,
+        settings.torch_threads,
+        settings.faiss_threads,
+    )
 
 
 def _embed(encoder, occupancy, scale):
