@@ -274,13 +274,15 @@ def load_or_build(
     validate_probes: int = 64,
     progress: ProgressFn | None = None,
     make_current: bool = True,
+    checkpoint_path: Path | str | None = None,
 ) -> tuple[StoredIndex, BuildResult | None]:
     """Returns the index for (catalog, checkpoint): loaded when the store matches, else built.
 
     ``loaded_checkpoint`` is a ``model.checkpoint.LoadedCheckpoint``. The second value is the
     build result when a build happened (None on a warm load). With ``make_current=False`` a
     new build is persisted without moving the store's `CURRENT` (the caller does it after
-    swapping it in).
+    swapping it in). ``checkpoint_path`` (the folder ``loaded_checkpoint`` came from) is
+    recorded in the manifest of a new build.
     """
     from geometry import GridSpec
 
@@ -337,6 +339,7 @@ def load_or_build(
         build_seconds=result.seconds,
         skipped=result.skipped,
         make_current=make_current,
+        checkpoint_path=str(Path(checkpoint_path).resolve()) if checkpoint_path is not None else "",
     )
     progress("persist", 1, 1)
     log.info(

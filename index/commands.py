@@ -61,6 +61,7 @@ def _build(args: argparse.Namespace) -> int:
     stored, result = load_or_build(
         args.cads, loaded, args.cache_dir or _default_cache(), store_dir=args.out,
         index_type=args.index_type, embed_batch=args.batch, progress=progress,
+        checkpoint_path=args.checkpoint,
     )
     for bar in bars.values():
         bar.close()

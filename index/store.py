@@ -80,6 +80,9 @@ class Manifest:
     build_seconds: float
     skipped: list[dict] = field(default_factory=list)  # [{"path", "error"}]: meshes not indexed
     files: dict[str, dict] = field(default_factory=dict)  # name -> {"sha256", "bytes"}
+    # the checkpoint folder it was embedded with ("" in stores written before it was recorded):
+    # how another process of the service loads the encoder of a version it follows
+    checkpoint_path: str = ""
     format: int = STORE_FORMAT
 
     def to_json(self) -> str:
@@ -93,7 +96,7 @@ class Manifest:
         if not isinstance(data, dict):
             raise ValueError("manifest is not a JSON object")
         names = {f for f in cls.__dataclass_fields__}
-        missing = sorted(names - set(data) - {"skipped", "files", "format"})
+        missing = sorted(names - set(data) - {"skipped", "files", "format", "checkpoint_path"})
         if missing:
             raise ValueError(f"manifest lacks field(s) {missing}")
         return cls(**{k: v for k, v in data.items() if k in names})
@@ -166,6 +169,7 @@ class IndexStore:
         build_seconds: float = 0.0,
         skipped: list[dict] | None = None,
         make_current: bool = True,
+        checkpoint_path: str = "",
     ) -> StoredIndex:
         """Writes ``index`` as a new version; moves `CURRENT` to it when ``make_current``."""
         now = _dt.datetime.now(_dt.UTC)
@@ -199,6 +203,7 @@ class IndexStore:
                 build_seconds=float(build_seconds),
                 skipped=list(skipped or []),
                 files=files,
+                checkpoint_path=str(checkpoint_path),
             )
             self.versions_dir.mkdir(parents=True, exist_ok=True)
             tmp = self.versions_dir / f".tmp-{version}"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import threading
 import time
 from contextlib import asynccontextmanager
@@ -22,10 +23,12 @@ from service.errors import register_error_handlers
 from service.metrics import BodyLimitMiddleware, MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager, build_serving_index
 from service.routes import ROUTERS
+from service.session import IndexFollower
 from service.settings import Settings
 from service.state import IndexHolder
 
 log = logging.getLogger("cadret.service")
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s [%(process)d]: %(message)s"
 
 API_DESCRIPTION = """CAD retrieval for scanned objects.
 
@@ -111,25 +114,43 @@ def _embed(encoder, occupancy, scale):
 
 
 def _startup(app: FastAPI) -> None:
-    """Resolves the CAD folder and checkpoint, loads or builds the index, makes it live."""
+    """Resolves the CAD folder and checkpoint, loads or builds the index, makes it live.
+
+    Under the cache's startup lock, so the processes of a session (service/session.py) never
+    generate or build the same files twice: the first builds, the others load its result; a
+    process joining a session that already set up the store adopts the store's CURRENT."""
     from service.defaults import resolve_cad_root, resolve_checkpoint
+    from service.rebuild import load_serving_version
+    from service.session import claim_current, session_owns_current, startup_lock
 
     settings: Settings = app.state.settings
     state: StartupState = app.state.startup
     start = time.perf_counter()
     try:
         configure_threads(settings)
-        state.stage = "checkpoint"
-        state.checkpoint = resolve_checkpoint(settings)
-        state.stage = "database"
-        state.cad_root = resolve_cad_root(settings)
-        built = build_serving_index(
-            settings, state.cad_root, state.checkpoint, settings.index_type, state.progress
-        )
-        serving = built.serving
+
+        def waiting() -> None:
+            state.stage = "waiting for another process's startup build"
+
+        with startup_lock(settings, on_wait=waiting):
+            adopted = session_owns_current(settings)
+            if adopted is not None:
+                state.stage = "loading the session's index"
+                serving = load_serving_version(settings, adopted)
+                state.checkpoint, state.cad_root, state.built = serving.checkpoint_path, serving.cad_root, False
+            else:
+                state.stage = "checkpoint"
+                state.checkpoint = resolve_checkpoint(settings)
+                state.stage = "database"
+                state.cad_root = resolve_cad_root(settings)
+                built = build_serving_index(
+                    settings, state.cad_root, state.checkpoint, settings.index_type, state.progress
+                )
+                serving = built.serving
+                state.built = built.built
+                claim_current(settings)
         app.state.holder.swap(serving)
         app.state.metrics.set_index(serving.version, serving.index.size, serving.index.index_type, serving.trained)
-        state.built = built.built
         state.seconds = time.perf_counter() - start
         state.stage = "ready"
         log.info(
@@ -137,7 +158,7 @@ def _startup(app: FastAPI) -> None:
             state.seconds,
             serving.version,
             serving.index.size,
-            "built" if built.built else "loaded from disk",
+            "built" if state.built else "loaded from disk",
             state.checkpoint,
             "trained" if serving.trained else "UNTRAINED: freshly initialised weights",
         )
@@ -156,9 +177,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         configure_threads(settings)
+        if not logging.getLogger().handlers:  # a process of `cadret serve --processes N`
+            logging.basicConfig(level=settings.log_level.upper(), format=LOG_FORMAT)
         log.info(
-            "threads: %d encoder workers x %d torch threads, faiss %d",
-            settings.encoder_workers, settings.torch_threads, settings.faiss_threads,
+            "pid %d: %d encoder workers x %d torch threads, faiss %d",
+            os.getpid(), settings.workers_per_process, settings.torch_threads, settings.faiss_threads,
         )
         batcher = MicroBatcher(
             _embed,
@@ -166,16 +189,24 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_wait_ms=settings.max_wait_ms,
             on_batch=lambda n, s: (metrics.batch_size.observe(n), metrics.batch_seconds.observe(s)),
             thread_init=lambda: configure_threads(settings),
-            workers=settings.encoder_workers,
+            workers=settings.workers_per_process,
             pin_threads=thread_pinner(settings),
         )
         await batcher.start()
         app.state.batcher = batcher
+        follower = None
+        if settings.serve_session:  # one of several processes: follow the store's CURRENT
+            follower = IndexFollower(settings, app.state.holder, metrics, app.state.jobs.swap_lock)
+            follower.start()
+        app.state.follower = follower
         task = asyncio.get_running_loop().run_in_executor(None, _startup, app)
         try:
             yield
         finally:
+            if follower is not None:
+                follower.stop()
             await batcher.stop()
+            metrics.close()
             if not task.done():
                 log.info("shutting down while the startup build runs; it finishes in the background")
 

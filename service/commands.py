@@ -17,6 +17,8 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (CADRET_CHECKPOINT)")
     p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (CADRET_CACHE_DIR)")
     p.add_argument("--index-type", choices=("flat", "hnsw", "ivf"), default=None)
+    p.add_argument("--processes", type=int, default=None,
+                   help="server processes (CADRET_PROCESSES, default one per core, at most 4)")
     p.set_defaults(func=_serve)
 
     r = subparsers.add_parser(
@@ -42,25 +44,46 @@ def register(subparsers) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
+    """Runs the service: one process, or ``processes`` uvicorn workers on one port that share
+    the index store as one session (service/session.py)."""
     import logging
+    import os
+    import shutil
+    import tempfile
+    import uuid
 
     import uvicorn
 
-    from service.app import create_app
+    from service.app import LOG_FORMAT
     from service.settings import Settings
 
     overrides = {
         k: v
         for k, v in {
             "host": args.host, "port": args.port, "cad_root": args.cads, "checkpoint": args.checkpoint,
-            "cache_dir": args.cache_dir, "index_type": args.index_type,
+            "cache_dir": args.cache_dir, "index_type": args.index_type, "processes": args.processes,
         }.items()
         if v is not None
     }
     settings = Settings(**overrides)
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower(), workers=1)
+    logging.basicConfig(level=settings.log_level.upper(), format=LOG_FORMAT)
+    level = settings.log_level.lower()
+    if settings.processes == 1:
+        from service.app import create_app
+
+        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=level, workers=1)
+        return 0
+    # the worker processes read their settings from the environment: pass the flags on
+    for key, value in overrides.items():
+        os.environ[f"CADRET_{key.upper()}"] = str(value)
+    os.environ["CADRET_SERVE_SESSION"] = uuid.uuid4().hex
+    metrics_dir = tempfile.mkdtemp(prefix="cadret-metrics-")
+    os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir  # before any worker imports prometheus_client
+    try:
+        uvicorn.run("service.app:create_app", factory=True, host=settings.host, port=settings.port,
+                    log_level=level, workers=settings.processes)
+    finally:
+        shutil.rmtree(metrics_dir, ignore_errors=True)
     return 0
 
 

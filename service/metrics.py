@@ -1,7 +1,15 @@
-"""Prometheus metrics of one app (its own registry, so several apps can live in one process)."""
+"""Prometheus metrics of one app (its own registry, so several apps can live in one process).
+
+Under ``cadret serve`` with several processes, ``PROMETHEUS_MULTIPROC_DIR`` is set before any
+process imports prometheus_client: every process then writes its values to files there, and
+``/metrics`` (answered by whichever process) adds up the counters and histograms of all of
+them. The index gauges keep one series per live process (label ``pid``), so a version that
+has reached only some processes is visible as such.
+"""
 
 from __future__ import annotations
 
+import os
 import time
 
 from prometheus_client import (
@@ -21,6 +29,8 @@ class ServiceMetrics:
     """Request counts and latencies by route and status, encoder batch sizes, index size/version."""
 
     def __init__(self) -> None:
+        self.multiprocess = bool(os.environ.get("PROMETHEUS_MULTIPROC_DIR"))
+        self._info_labels: tuple | None = None
         self.registry = CollectorRegistry()
         r = self.registry
         self.requests = Counter(
@@ -40,25 +50,48 @@ class ServiceMetrics:
             "cadret_encoder_batch_duration_seconds", "encoder call time", buckets=LATENCY_BUCKETS, registry=r
         )
         self.objects = Counter("cadret_retrieved_objects", "objects retrieved", registry=r)
-        self.index_size = Gauge("cadret_index_size", "CADs in the live index", registry=r)
+        self.index_size = Gauge(
+            "cadret_index_size", "CADs in the live index", registry=r, multiprocess_mode="liveall"
+        )
         self.index_info = Gauge(
             "cadret_index_info",
             "the live index (value 1): version, type, checkpoint trained or not",
             ["version", "index_type", "checkpoint_trained"],
             registry=r,
+            multiprocess_mode="liveall",
         )
         self.index_swaps = Counter("cadret_index_swaps", "index versions swapped in", registry=r)
         self.rebuilds = Counter("cadret_rebuild_jobs", "finished rebuild jobs", ["status"], registry=r)
 
     def set_index(self, version: str, size: int, index_type: str, trained: bool) -> None:
         """Publishes the live index."""
-        self.index_info.clear()
-        self.index_info.labels(version, index_type, str(bool(trained)).lower()).set(1)
+        labels = (version, index_type, str(bool(trained)).lower())
+        if self.multiprocess:
+            # the values live in files: clear() would not reach them, so the old series drops to 0
+            if self._info_labels is not None and self._info_labels != labels:
+                self.index_info.labels(*self._info_labels).set(0)
+        else:
+            self.index_info.clear()
+        self._info_labels = labels
+        self.index_info.labels(*labels).set(1)
         self.index_size.set(size)
 
     def render(self) -> tuple[bytes, str]:
-        """Returns the exposition text and its content type."""
+        """Returns the exposition text (of all processes, in multiprocess mode) and its type."""
+        if self.multiprocess:
+            from prometheus_client import multiprocess
+
+            registry = CollectorRegistry()
+            multiprocess.MultiProcessCollector(registry)
+            return generate_latest(registry), CONTENT_TYPE_LATEST
         return generate_latest(self.registry), CONTENT_TYPE_LATEST
+
+    def close(self) -> None:
+        """At shutdown: in multiprocess mode, drops this process's live gauges from the files."""
+        if self.multiprocess:
+            from prometheus_client import multiprocess
+
+            multiprocess.mark_process_dead(os.getpid())
 
 
 class MetricsMiddleware:

@@ -1,23 +1,36 @@
 """Admin rebuild jobs: build a new index in the background, validate it, swap it in atomically.
 
-One job at a time (a second request gets 409). The job builds from the caches (a new CAD
+One job at a time, across all processes of the service (a second request gets 409). The job builds from the caches (a new CAD
 folder re-voxelises only new meshes; a new checkpoint re-embeds, a known one does not),
 validates the result (count; every probed CAD retrieves itself first through the new
 encoder), persists it as a new version, swaps the live snapshot and only then moves the
 store's ``CURRENT``. Queries in flight keep the snapshot they hold; a failure at any step
 leaves the old index live and the job reports the error.
+
+Several processes (``cadret serve`` with ``CADRET_PROCESSES`` > 1) share the job state through
+files under ``CACHE_DIR/jobs``: ``<id>.json`` (written atomically as the job moves on, so any
+process answers ``GET /index/jobs/{id}``) and ``.lock``, an exclusive ``flock`` held by the
+process that runs a job (the 409 of every other process; the kernel releases it when that
+process dies, and a job whose file still says running then reads as failed). The other
+processes pick the new version up from the store's ``CURRENT`` (service/session.py).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import fcntl
 import hmac
+import json
 import logging
+import os
+import re
 import threading
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from cadret.atomic import write_text_atomic
 from service.errors import (
     AdminDisabledError,
     ForbiddenPathError,
@@ -92,33 +105,137 @@ class Job:
             "finished": self.finished,
         }
 
+    def to_file(self) -> dict:
+        """Returns what the job's state file holds: the API fields and what the job was given."""
+        return {**self.to_json(), "cad_root": str(self.cad_root), "checkpoint": str(self.checkpoint),
+                "index_type": self.index_type, "pid": os.getpid()}
+
+    @classmethod
+    def from_file(cls, data: dict) -> Job:
+        names = cls.__dataclass_fields__
+        kwargs = {k: v for k, v in data.items() if k in names}
+        kwargs["cad_root"], kwargs["checkpoint"] = Path(data["cad_root"]), Path(data["checkpoint"])
+        return cls(**kwargs)
+
+
+JOB_ID = re.compile(r"[0-9a-f]{32}")
+
+
+class JobFiles:
+    """The rebuild jobs' state shared by the processes of a service (one folder).
+
+    ``<id>.json``: a job's state, rewritten atomically; ``RUNNING``: the id of the running job;
+    ``.lock``: exclusively ``flock``-ed by the process running a job. ``flock`` locks belong to
+    an open file, so the lock also keeps out a second manager in the same process."""
+
+    keep = 100  # state files kept (newest first)
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    def path(self, job_id: str) -> Path:
+        return self.root / f"{job_id}.json"
+
+    def try_lock(self):
+        """Returns the open lock file, locked; None while another job holds it."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        fh = open(self.root / ".lock", "a+b")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.close()
+            return None
+        return fh
+
+    def locked(self) -> bool:
+        """Returns True while some process holds the lock (a job runs)."""
+        fh = self.try_lock()
+        if fh is None:
+            return True
+        fh.close()  # closing the file releases the lock
+        return False
+
+    def write(self, job: Job) -> None:
+        write_text_atomic(self.path(job.id), json.dumps(job.to_file(), sort_keys=True))
+
+    def read(self, job_id: str) -> dict | None:
+        try:
+            return json.loads(self.path(job_id).read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            return None
+
+    def set_running(self, job_id: str | None) -> None:
+        if job_id is None:
+            (self.root / "RUNNING").unlink(missing_ok=True)
+        else:
+            write_text_atomic(self.root / "RUNNING", job_id + "\n")
+
+    def running(self) -> str | None:
+        try:
+            return (self.root / "RUNNING").read_text(encoding="utf-8").strip() or None
+        except FileNotFoundError:
+            return None
+
+    def prune(self) -> None:
+        files = sorted(self.root.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for old in files[self.keep:]:
+            old.unlink(missing_ok=True)
+
 
 class RebuildManager:
-    """Runs at most one rebuild job at a time in a background thread."""
+    """Runs at most one rebuild job at a time (in this process and its siblings), in a
+    background thread; ``swap_lock`` is held while a job swaps its index and moves `CURRENT`."""
+
+    progress_every = 0.5  # seconds between two writes of a running job's state file
 
     def __init__(self, settings: Settings, holder: IndexHolder, metrics) -> None:
         self.settings = settings
         self.holder = holder
         self.metrics = metrics
+        self.files = JobFiles(settings.jobs_dir)
+        self.swap_lock = threading.Lock()
         self._lock = threading.Lock()
         self._jobs: dict[str, Job] = {}
         self._running: str | None = None
+        self._lock_file = None
         self._thread: threading.Thread | None = None
 
     def get(self, job_id: str) -> Job:
+        """Returns a job of any process of the service; NotFoundError for an unknown id."""
         job = self._jobs.get(job_id)
-        if job is None:
+        if job is not None:
+            return job
+        data = self.files.read(job_id) if JOB_ID.fullmatch(job_id) else None
+        if data is None:
             raise NotFoundError(f"no rebuild job {job_id!r}", "job_id")
-        return job
+        if data.get("status") in ("queued", "running") and not self.files.locked():
+            # nobody holds the lock: the job finished meanwhile, or its process died
+            data = self.files.read(job_id) or data
+            if data.get("status") in ("queued", "running"):
+                data.update(status="failed", error=f"the process running this job (pid {data.get('pid')}) "
+                            "exited before the job finished")
+        return Job.from_file(data)
 
     def start(self, cad_root: Path, checkpoint: Path, index_type: str) -> Job:
-        """Starts a job; JobRunningError (409) while another one runs."""
+        """Starts a job; JobRunningError (409) while another one runs in any process."""
         with self._lock:
             if self._running is not None:
                 raise JobRunningError(f"rebuild job {self._running} is still running")
+            lock_file = self.files.try_lock()
+            if lock_file is None:
+                other = self.files.running() or "of another process"
+                raise JobRunningError(f"rebuild job {other} is still running")
             job = Job(uuid.uuid4().hex, cad_root, checkpoint, index_type, created=_now())
+            try:
+                self.files.prune()
+                self.files.write(job)
+                self.files.set_running(job.id)
+            except BaseException:
+                lock_file.close()
+                raise
             self._jobs[job.id] = job
             self._running = job.id
+            self._lock_file = lock_file
         self._thread = threading.Thread(target=self._run, args=(job,), name=f"rebuild-{job.id[:8]}", daemon=True)
         self._thread.start()
         return job
@@ -128,9 +245,21 @@ class RebuildManager:
         if self._thread is not None:
             self._thread.join(timeout)
 
+    def _save(self, job: Job) -> None:
+        try:
+            self.files.write(job)
+        except OSError as exc:  # the job goes on; other processes see an older state
+            log.warning("rebuild %s: could not write its state file: %s", job.id, exc)
+
     def _progress(self, job: Job):
+        last = {"stage": None, "t": 0.0}
+
         def report(stage: str, done: int, total: int) -> None:
             job.stage, job.done, job.total = stage, done, total
+            now = time.monotonic()
+            if stage != last["stage"] or now - last["t"] >= self.progress_every or done == total:
+                last["stage"], last["t"] = stage, now
+                self._save(job)
 
         return report
 
@@ -138,13 +267,15 @@ class RebuildManager:
         from service.app import configure_threads
 
         job.status = "running"
+        self._save(job)
         try:
             configure_threads(self.settings)
             new = build_serving_index(
                 self.settings, job.cad_root, job.checkpoint, job.index_type, self._progress(job), swap_current=False
             )
-            old = self.holder.swap(new.serving)
-            new.make_current()
+            with self.swap_lock:
+                old = self.holder.swap(new.serving)
+                new.make_current()
             job.version = new.serving.version
             self.metrics.set_index(new.serving.version, new.serving.index.size, new.serving.index.index_type, new.serving.trained)
             self.metrics.index_swaps.inc()
@@ -164,8 +295,15 @@ class RebuildManager:
         finally:
             job.finished = _now()
             self.metrics.rebuilds.labels(job.status).inc()
+            self._save(job)  # the final state is on disk before the lock is released
             with self._lock:
-                self._running = None
+                try:
+                    self.files.set_running(None)
+                finally:
+                    if self._lock_file is not None:
+                        self._lock_file.close()
+                        self._lock_file = None
+                    self._running = None
 
 
 @dataclass
@@ -212,6 +350,7 @@ def build_serving_index(
         validate_probes=settings.validate_probes,
         progress=progress,
         make_current=swap_current,
+        checkpoint_path=checkpoint,
     )
     store = IndexStore(settings.index_dir)
     built = result is not None
@@ -226,3 +365,36 @@ def build_serving_index(
         cad_root=Path(cad_root),
     )
     return BuiltServing(serving=serving, store=store, built=built)
+
+
+def load_serving_version(settings: Settings, version: str):
+    """Returns the ServingIndex of an already built ``version`` of the store: how a process
+    follows a version another process built. Nothing is voxelised, embedded or re-validated:
+    the store verifies every file's checksum, and the checkpoint recorded in the manifest must
+    still have the content hash the index was embedded with.
+
+    Raises:
+        IndexCorruptError / IndexMismatchError: a damaged version, or a changed checkpoint.
+    """
+    from index.store import IndexMismatchError, IndexStore
+    from model.checkpoint import load_checkpoint
+    from model.encoder import FrozenEncoder
+    from service.defaults import resolve_checkpoint
+    from service.state import ServingIndex
+
+    stored = IndexStore(settings.index_dir).load(version)
+    m = stored.manifest
+    checkpoint = Path(m.checkpoint_path) if m.checkpoint_path else resolve_checkpoint(settings)
+    loaded = load_checkpoint(checkpoint)
+    if loaded.content_hash != m.checkpoint_hash:
+        raise IndexMismatchError(stored.path / "manifest.json", "checkpoint_hash", m.checkpoint_hash,
+                                 f"{loaded.content_hash} (the checkpoint in {checkpoint})")
+    loaded.encoder.eval()
+    return ServingIndex(
+        index=stored.index,
+        manifest=m,
+        encoder=FrozenEncoder(loaded.encoder),
+        checkpoint_path=checkpoint,
+        checkpoint_record=dict(loaded.record or {}),
+        cad_root=Path(m.catalog_root),
+    )

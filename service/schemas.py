@@ -205,6 +205,8 @@ class IndexInfo(BaseModel):
     resolution: int
     padding: int
     skipped: list[dict]
+    pid: int = Field(description="the server process that answered (`cadret serve` runs "
+                     "CADRET_PROCESSES of them; each follows the store's CURRENT)")
 
 
 class RebuildRequest(_Strict):

@@ -30,9 +30,18 @@ def _default_cache_dir() -> Path:
     return Path.cwd() / "cache"
 
 
-def _default_encoder_workers() -> int:
-    # one single-threaded encoder worker per core, at most 4 (see service/batcher.py)
-    return max(1, min(4, (os.cpu_count() or 1)))
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _default_processes() -> int:
+    # one server process per core, at most 4: each has its own event loop and GIL
+    # (2 processes x 1 encoder worker serve 1.8x / 1.2x the requests of 1 process x 2 workers
+    # on 2 cores, 1 / 8 objects per request; docs/benchmarks/service.md)
+    return max(1, min(4, _cores()))
 
 
 class Settings(BaseSettings):
@@ -64,9 +73,15 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     index_type: Literal["flat", "hnsw", "ivf"] = "flat"
-    encoder_workers: int = Field(
-        default_factory=_default_encoder_workers, ge=1,
-        description="encoder threads serving /retrieve (encoder calls that run side by side)",
+    processes: int = Field(
+        default_factory=_default_processes, ge=1, le=64,
+        description="server processes of `cadret serve` (each loads the index and runs its own "
+        "encoder workers; rebuilds reach every process through the index store)",
+    )
+    encoder_workers: int | None = Field(
+        None, ge=1,
+        description="encoder threads per process serving /retrieve (encoder calls that run side "
+        "by side); unset: the cores (at most 4) shared out among the processes, at least 1",
     )
     torch_threads: int = Field(
         1, ge=1, description="torch threads of each encoder worker and of the index build"
@@ -84,6 +99,14 @@ class Settings(BaseSettings):
     validate_probes: int = Field(64, ge=1, description="CADs probed when validating a rebuild")
     embed_batch: int = Field(64, ge=1, description="batch size when embedding the database")
     log_level: str = "info"
+    serve_session: str | None = Field(
+        None,
+        description="set by `cadret serve` for its processes: processes of one session share the "
+        "index store, follow its CURRENT and adopt it when they restart",
+    )
+    follow_interval_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="how often a process of a session checks the store's CURRENT"
+    )
 
     @field_validator("allowed_roots", mode="before")
     @classmethod
@@ -99,6 +122,18 @@ class Settings(BaseSettings):
             parts = [p for chunk in text.split(",") for p in chunk.split(os.pathsep)]
             return [p.strip() for p in parts if p.strip()]
         return value
+
+    @property
+    def workers_per_process(self) -> int:
+        """Returns the encoder workers of each process (``encoder_workers``, or the default)."""
+        if self.encoder_workers is not None:
+            return self.encoder_workers
+        return max(1, min(4, _cores()) // self.processes)
+
+    @property
+    def jobs_dir(self) -> Path:
+        """Returns the folder of the rebuild jobs' state files (shared by a session's processes)."""
+        return self.cache_dir / "jobs"
 
     @property
     def index_dir(self) -> Path:

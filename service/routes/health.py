@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 
@@ -12,7 +14,7 @@ router = APIRouter(tags=["health"])
 
 @router.get("/health/live", summary="the process is up")
 async def live() -> dict:
-    return {"status": "live"}
+    return {"status": "live", "pid": os.getpid()}
 
 
 @router.get(
@@ -30,6 +32,7 @@ async def ready(request: Request) -> JSONResponse:
             "index_version": current.version,
             "count": current.index.size,
             "checkpoint_trained": current.trained,
+            "pid": os.getpid(),  # which server process answered (CADRET_PROCESSES > 1)
         }
     )
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
@@ -48,6 +50,7 @@ async def index_info(serving: ServingDep) -> IndexInfo:
         resolution=m.resolution,
         padding=m.padding,
         skipped=m.skipped,
+        pid=os.getpid(),
     )
 
 
