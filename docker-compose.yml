@@ -21,8 +21,11 @@ services:
       CADRET_CACHE_DIR: /var/lib/cadret
       CADRET_CHECKPOINT: ${CADRET_CHECKPOINT:-/opt/cadret/checkpoints/default}
       # pin the thread pools to the CPUs given to the container (see `cpus` below)
-      # 2 single-threaded encoder workers beat 1 worker with 2 torch threads (docs/benchmarks/service.md)
-      CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-2}
+      # one server process per CPU, each with 1 single-threaded encoder worker: 2 x 1 served
+      # 1.8x / 1.2x the requests of 1 process x 2 workers (docs/benchmarks/service.md). Set
+      # explicitly: `cpus` is a quota, so the container still sees every core of the host
+      CADRET_PROCESSES: ${CADRET_PROCESSES:-2}
+      CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-1}
       CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-1}
       CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
       CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}

@@ -89,13 +89,16 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=3049)
     ap.add_argument("--requests", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1, help="CADRET_TORCH_THREADS of the server")
-    ap.add_argument("--workers", type=int, default=2, help="CADRET_ENCODER_WORKERS of the server")
+    ap.add_argument("--processes", type=int, default=2, help="CADRET_PROCESSES of the server")
+    ap.add_argument("--workers", type=int, default=1, help="CADRET_ENCODER_WORKERS of each server process")
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of each throughput run")
     ap.add_argument("--objects-per-request", default="1,8",
                     help="comma-separated objects per /retrieve call for the throughput runs")
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
+    print(f"server: {args.processes} process(es) x {args.workers} encoder worker(s) x {args.threads} "
+          f"torch thread(s); {os.cpu_count()} cores")
 
     from geometry import GridSpec, OrientedBox
     from index.voxel_cache import voxelize_cad
@@ -116,7 +119,7 @@ def main() -> int:
     env = dict(os.environ)
     env.update(
         CADRET_CAD_ROOT=str(db), CADRET_CACHE_DIR=str(cache), CADRET_TORCH_THREADS=str(args.threads),
-        CADRET_ENCODER_WORKERS=str(args.workers),
+        CADRET_ENCODER_WORKERS=str(args.workers), CADRET_PROCESSES=str(args.processes),
         CADRET_FAISS_THREADS="1", CADRET_MAX_BATCH="64", CADRET_MAX_WAIT_MS="2", CADRET_LOG_LEVEL="warning",
     )
     env.pop("CADRET_CHECKPOINT", None)
@@ -240,7 +243,7 @@ def main() -> int:
     frozen = FrozenEncoder(eager)
     occ = np.repeat(vox.occupancy[None], 64, axis=0)
     scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
-    cores = args.threads * args.workers
+    cores = args.threads * args.workers * args.processes  # what the server was given
 
     def raw_throughput(encoder, callers: int, seconds: float = 8.0) -> float:
         counts = [0] * callers

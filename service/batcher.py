@@ -1,11 +1,12 @@
 """Micro-batching: concurrent requests' objects embedded together in one encoder call.
 
-Requests put their grids on a queue; one worker takes the first waiting item, then keeps
-collecting until ``max_batch`` objects are gathered, ``max_wait_ms`` has passed, or every
-request waiting for an embedding is already in hand (a lone request never waits), and runs
-the encoder once, in one of ``workers`` dedicated encoder threads (the event loop stays free).
-A batch is only collected when a worker is free, so while every worker runs, new requests
-queue up and form the next batch: under load batches fill by themselves. Items are grouped
+Requests put their grids on a queue. When an encoder worker is free, the batcher takes
+everything waiting (up to ``max_batch`` objects); if that is less than ``max_batch`` it waits
+up to ``max_wait_ms`` for more requests to arrive, and runs the encoder once, in one of
+``workers`` dedicated encoder threads (the event loop stays free). A batch is only collected
+when a worker is free, so while every worker runs, new requests queue up and form the next
+batch: under load batches fill by themselves, with no wait. The wait (default 0) only trades
+latency for larger batches when requests trickle in while a worker idles. Items are grouped
 by encoder: during an index swap, a request is always embedded by the encoder of the index
 snapshot it holds.
 
@@ -105,7 +106,8 @@ class MicroBatcher:
     Args:
         embed_fn: the encoder call, run in one worker thread.
         max_batch: most objects per encoder call (a single larger request runs alone).
-        max_wait_ms: longest time the first item of a batch waits for company.
+        max_wait_ms: how long a free worker waits for more requests when what is queued is less
+            than ``max_batch`` objects (0: take what is queued and go).
         on_batch: called with (objects, seconds) after each encoder call (metrics).
         thread_init: run once in each encoder thread (thread counts are per thread in OpenMP).
         workers: encoder threads, i.e. encoder calls that may run at the same time.
@@ -116,7 +118,7 @@ class MicroBatcher:
         self,
         embed_fn: EmbedFn,
         max_batch: int = 64,
-        max_wait_ms: float = 2.0,
+        max_wait_ms: float = 0.0,
         on_batch: Callable[[int, float], None] | None = None,
         thread_init: Callable[[], None] | None = None,
         workers: int = 1,
@@ -136,7 +138,6 @@ class MicroBatcher:
         self.pin_threads = pin_threads
         self.calls = 0  # encoder calls made (for tests and benchmarks)
         self.max_concurrent = 0  # most encoder calls that ran at the same time (for tests)
-        self._inflight = 0  # embed() calls waiting for their result
         self._queue: asyncio.Queue[_Item] | None = None
         self._task: asyncio.Task | None = None
         self._free: asyncio.Semaphore | None = None  # free encoder workers
@@ -177,12 +178,8 @@ class MicroBatcher:
         if self._queue is None:
             raise RuntimeError("MicroBatcher.start() was not called")
         future = asyncio.get_running_loop().create_future()
-        self._inflight += 1
-        try:
-            await self._queue.put(_Item(encoder, occupancy, np.asarray(scale, np.float32), future, search))
-            return await future
-        finally:
-            self._inflight -= 1
+        self._queue.put_nowait(_Item(encoder, occupancy, np.asarray(scale, np.float32), future, search))
+        return await future
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -210,13 +207,10 @@ class MicroBatcher:
             self._free.release()
 
     async def _gather(self, loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> None:
-        """Adds company for the first pending item until the batch is full, the wait is over,
-        or every request waiting for an embedding (and not already in an encoder) is in hand."""
+        """Adds everything queued to the pending items, and waits up to ``max_wait`` for more
+        while the first item's batch holds fewer than ``max_batch`` objects."""
         deadline = loop.time() + self.max_wait
         while self._count(self._pending[0].encoder) < self.max_batch:
-            in_encoders = sum(len(b) for b in self._running.values())
-            if len(self._pending) >= self._inflight - in_encoders:
-                break  # waiting longer only adds latency
             try:
                 self._pending.append(queue.get_nowait())
                 continue

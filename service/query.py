@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,13 +37,14 @@ from service.schemas import (
 class QueryGrid:
     """One query object ready for the encoder.
 
-    occupancy: (R, R, R) bool; scale: (3,) float32 unit norm; box: where the transforms
-    place the CAD (the grid's own frame for voxel queries without a box).
+    occupancy: (R, R, R) bool; scale: (3,) float32 unit norm; box_matrix: (4, 4) the box the
+    transforms place the CAD into, as ``OrientedBox.matrix()`` (the unit box onto it); for a
+    voxel query without a box, the grid's own frame: centred, extents = scale, no rotation.
     """
 
     occupancy: np.ndarray
     scale: np.ndarray
-    box: OrientedBox
+    box_matrix: np.ndarray
 
 
 def _decode_b64(text: str, field: str) -> bytes:
@@ -122,18 +124,20 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
 
     box = to_box(obj.box, f"{field}.box") if obj.box is not None else None
     if obj.scale is not None:
-        s = np.asarray(obj.scale, dtype=np.float64)
-        if not np.all(np.isfinite(s)) or np.any(s <= 0):
+        # plain floats: three numbers do not need numpy's per-call overhead (~20 us a request object)
+        if not all(math.isfinite(x) and x > 0 for x in obj.scale):
             raise InvalidInputError(f"{field}.scale must be 3 finite numbers > 0, got {obj.scale}", f"{field}.scale")
-        scale = (s / np.linalg.norm(s)).astype(np.float32)
+        norm = math.sqrt(sum(x * x for x in obj.scale))
+        scale = np.array([x / norm for x in obj.scale], dtype=np.float32)
     elif box is not None:
         scale = scale_vector(box.extents)
     else:
         raise InvalidInputError(f"{field}.scale is required when no box is given", f"{field}.scale")
-    if box is None:
-        # the grid's own frame: centred, unit diagonal (extents = scale), no rotation
-        box = OrientedBox(np.zeros(3), scale.astype(np.float64), np.eye(3))
-    return QueryGrid(occupancy=occ, scale=scale, box=box)
+    if box is not None:
+        return QueryGrid(occupancy=occ, scale=scale, box_matrix=box.matrix())
+    # the grid's own frame: centred, unit diagonal (extents = scale), no rotation; the matrix
+    # OrientedBox(0, scale, I).matrix() would give, without validating an identity rotation
+    return QueryGrid(occupancy=occ, scale=scale, box_matrix=np.diag([*scale.astype(np.float64), 1.0]))
 
 
 def decode_points(obj: PointsObject, max_points: int, field: str) -> np.ndarray:
@@ -170,7 +174,7 @@ def points_query(obj: PointsObject, spec: GridSpec, max_points: int, field: str)
         raise InvalidInputError(
             f"{field}: empty crop, no point lies inside the box (+ padding)", f"{field}.points"
         )
-    return QueryGrid(occupancy=grid.occupancy, scale=grid.scale, box=box)
+    return QueryGrid(occupancy=grid.occupancy, scale=grid.scale, box_matrix=box.matrix())
 
 
 def query_grid(obj, spec: GridSpec, max_points: int, field: str) -> QueryGrid:
@@ -215,7 +219,7 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
     """
     rows = np.asarray(rows)
     safe = np.where(rows >= 0, rows, 0)  # -1 only at the tail: placed, then dropped below
-    boxes = np.stack([q.box.matrix() for q in queries])  # (Q, 4, 4)
+    boxes = np.stack([q.box_matrix for q in queries])  # (Q, 4, 4)
     transforms = batch_placements(index.centers[safe], index.extents[safe], boxes).tolist()  # (Q, k, 4, 4)
     records = index.records
     out = []

@@ -88,7 +88,11 @@ class Settings(BaseSettings):
     )
     faiss_threads: int = Field(1, ge=1)
     max_batch: int = Field(64, ge=1, description="most objects in one encoder call")
-    max_wait_ms: float = Field(2.0, ge=0.0, description="longest wait to fill an encoder batch")
+    max_wait_ms: float = Field(
+        0.0, ge=0.0, le=1000.0,
+        description="how long a free encoder worker waits for more requests when fewer than "
+        "MAX_BATCH objects are queued (0: go at once; under load batches fill while workers run)",
+    )
     max_body_bytes: int = Field(32 * 1024 * 1024, ge=1024)
     max_objects: int = Field(64, ge=1, le=4096)
     max_points: int = Field(1_000_000, ge=1)

@@ -87,3 +87,30 @@ def test_a_failing_call_fails_its_batch_and_the_workers_go_on():
 def test_bad_worker_count_is_rejected():
     with pytest.raises(ValueError, match="`workers` must be >= 1"):
         MicroBatcher(lambda *a: None, workers=0)
+
+
+@pytest.mark.parametrize("wait_ms, calls", [(0, 2), (300, 1)])
+def test_max_wait_lets_a_free_worker_wait_for_company(wait_ms, calls):
+    """With a wait, a request arriving 50 ms after another, while the worker idles, joins its
+    encoder call; without one, each goes at once."""
+    sizes = []
+
+    def embed(encoder, occ, scale):
+        sizes.append(len(occ))
+        return scale.copy()
+
+    batcher = MicroBatcher(embed, max_batch=64, max_wait_ms=wait_ms, workers=1)
+
+    async def main():
+        await batcher.start()
+        try:
+            first = asyncio.ensure_future(batcher.embed("enc", *_grids(1, 1)))
+            await asyncio.sleep(0.05)
+            second = asyncio.ensure_future(batcher.embed("enc", *_grids(2, 2)))
+            return await asyncio.gather(first, second)
+        finally:
+            await batcher.stop()
+
+    out = asyncio.run(main())
+    assert batcher.calls == calls and sum(sizes) == 3
+    assert np.all(out[0] == 1) and out[1].shape == (2, 3) and np.all(out[1] == 2)
