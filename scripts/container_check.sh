@@ -5,7 +5,8 @@
 #   3. `cadret --help`, the user and the torch build inside the image
 #   4. a cold start on a fresh volume (the default database is generated and the index
 #      built): waits for /health/ready, runs the image's HEALTHCHECK inside the container,
-#      sends one POST /retrieve and prints a summary of the answer
+#      sends one POST /retrieve and prints a summary of the answer, and checks that the
+#      server processes (one per core, at most 4) all answer
 #   5. a warm start on the same volume: ready again, the same answer
 #   6. cleanup (container and volume; the images stay as build cache)
 # and prints the timings of every step.
@@ -25,6 +26,8 @@
 #   CA_BUNDLE        CA bundle given to pip in the build    (/etc/ssl/certs/ca-certificates.crt)
 #   TORCH_WHEEL_DIR  folder with the torch CPU wheel        (/opt/wheels when it holds one)
 #   PODMAN_RUNTIME   OCI runtime                            (/usr/bin/runc)
+#   EXPECT_PROCESSES server processes that must answer /health/ready (min(2, nproc); the image
+#                    runs one per core, at most 4)
 #   KEEP             1: keep the container and the volume    (0)
 #   SKIP_BUILD       1: use the existing IMAGE               (0)
 #   SKIP_WARM        1: no warm restart                      (0)
@@ -44,6 +47,7 @@ STALL_TIMEOUT="${STALL_TIMEOUT:-300}"
 CA_BUNDLE="${CA_BUNDLE:-/etc/ssl/certs/ca-certificates.crt}"
 PODMAN_RUNTIME="${PODMAN_RUNTIME:-/usr/bin/runc}"
 KEEP="${KEEP:-0}"
+EXPECT_PROCESSES="${EXPECT_PROCESSES:-$(( $(nproc) < 2 ? $(nproc) : 2 ))}"
 SKIP_BUILD="${SKIP_BUILD:-0}"
 SKIP_WARM="${SKIP_WARM:-0}"
 SKIP_SERVICE="${SKIP_SERVICE:-0}"
@@ -169,6 +173,8 @@ start_service() {  # $1: label
     python3 "$repo/scripts/container_probe.py" retrieve --port "$PORT" --out "$work/$1.json" \
         || { service_log; fail "$1 start: POST /retrieve failed"; }
     record "$1 first POST /retrieve" "$(since "$t0")"
+    python3 "$repo/scripts/container_probe.py" processes --port "$PORT" --expect "$EXPECT_PROCESSES" \
+        || { service_log; fail "$1 start: fewer than $EXPECT_PROCESSES server processes answered"; }
     log "$1 start: service log (health probes left out):"
     service_log 12
 }

@@ -142,6 +142,19 @@ def retrieve(port: int, out: str, top_k: int = 5) -> int:
     return 0
 
 
+def processes(port: int, expect: int, tries: int = 60) -> int:
+    """Counts the server processes answering /health/ready (a new connection each time)."""
+    pids = set()
+    for _ in range(tries):
+        status, text = _get(f"http://127.0.0.1:{port}/health/ready", 5)
+        if status == 200:
+            pids.add(json.loads(text).get("pid"))
+        if len(pids) >= expect:
+            break
+    print(f"processes: {len(pids)} server process(es) answered /health/ready: pids {sorted(pids)}")
+    return 0 if len(pids) >= expect else 1
+
+
 def same(path_a: str, path_b: str) -> int:
     """Compares the CAD ids of two saved answers."""
     ids = []
@@ -166,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     p_retrieve = sub.add_parser("retrieve")
     p_retrieve.add_argument("--port", type=int, required=True)
     p_retrieve.add_argument("--out", required=True)
+    p_proc = sub.add_parser("processes")
+    p_proc.add_argument("--port", type=int, required=True)
+    p_proc.add_argument("--expect", type=int, default=1)
     p_same = sub.add_parser("same")
     p_same.add_argument("a")
     p_same.add_argument("b")
@@ -174,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
         return wait(args.port, args.timeout, args.stall, args.alive_cmd)
     if args.verb == "retrieve":
         return retrieve(args.port, args.out)
+    if args.verb == "processes":
+        return processes(args.port, args.expect)
     return same(args.a, args.b)
 
 

@@ -44,8 +44,8 @@ def register(subparsers) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    """Runs the service: one process, or ``processes`` uvicorn workers on one port that share
-    the index store as one session (service/session.py)."""
+    """Runs the service: one process, or ``processes`` server processes on one port
+    (service/supervisor.py) that share the index store as one session (service/session.py)."""
     import logging
     import os
     import shutil
@@ -79,12 +79,12 @@ def _serve(args: argparse.Namespace) -> int:
     os.environ["CADRET_SERVE_SESSION"] = uuid.uuid4().hex
     metrics_dir = tempfile.mkdtemp(prefix="cadret-metrics-")
     os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir  # before any worker imports prometheus_client
+    from service.supervisor import Supervisor
+
     try:
-        uvicorn.run("service.app:create_app", factory=True, host=settings.host, port=settings.port,
-                    log_level=level, workers=settings.processes)
+        return Supervisor(settings.processes, settings.host, settings.port, level).run()
     finally:
         shutil.rmtree(metrics_dir, ignore_errors=True)
-    return 0
 
 
 def _read_points(path: Path):

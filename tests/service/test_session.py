@@ -12,6 +12,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -226,6 +227,21 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
         _wait(lambda: set(_index_info(httpx.get(base + "/metrics").text).values()) == {done["version"]},
               30, "both processes on the new version")
         assert set(_index_info(httpx.get(base + "/metrics").text)) == {str(p) for p in pids}
+
+        # a server process that dies is started again, and serves the rebuilt index
+        killed = sorted(pids)[0]
+        os.kill(killed, signal.SIGKILL)
+
+        def replaced():
+            try:
+                info = _index_info(httpx.get(base + "/metrics", timeout=5).text)
+            except httpx.HTTPError:  # a connection queued on the killed process's socket
+                return None
+            return info if len(info) == 2 and str(killed) not in info else None
+
+        info = _wait(replaced, 120, "a new server process")
+        assert set(info.values()) == {done["version"]}  # adopted the session's CURRENT, not db-a
+        assert proc.poll() is None  # the supervisor is still up
     finally:
         proc.terminate()
         try:
@@ -234,3 +250,16 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
             proc.kill()
         log.close()
     assert proc.returncode == 0, (tmp_path / "serve.log").read_text()[-3000:]
+
+
+def test_serve_refuses_a_port_in_use(tmp_path):
+    """A second `cadret serve` on a taken port fails clearly instead of sharing its traffic."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen(1)
+        port = held.getsockname()[1]
+        env = dict(os.environ, CADRET_CACHE_DIR=str(tmp_path / "cache"))
+        out = subprocess.run([sys.executable, "-m", "cadret", "serve", "--processes", "2", "--port", str(port)],
+                             cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert f"CADRET_PORT / --port {port}" in out.stderr and "in use" in out.stderr

@@ -1,0 +1,164 @@
+"""``cadret serve`` with several processes: N uvicorn servers on one port, kept running.
+
+Each server process binds its own listening socket with ``SO_REUSEPORT``, so the kernel
+spreads new connections over the processes by a hash of each connection's addresses.
+uvicorn's own ``--workers`` shares one socket instead, and the process that wakes first
+accepts every waiting connection: with a client opening its 16 keep-alive connections at
+once, 1 run in 5 put all 16 on one process and halved the throughput (measured with wrk,
+docs/benchmarks/service.md).
+
+The supervisor (the parent) only starts, watches and stops the processes; it never listens
+(a socket of the group nobody accepts on would swallow connections). Before starting them it
+binds the port once *without* ``SO_REUSEPORT``, which fails when anything else holds the
+port, so a second ``cadret serve`` on the same port is refused instead of silently sharing
+its traffic. A process that dies is started again (it adopts the session's index, see
+service/session.py). One that dies before its server started (a broken configuration), or a
+``max_restarts``-th time within a minute, stops the service instead of looping.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import socket
+import threading
+import time
+
+log = logging.getLogger("cadret.service")
+
+
+def reuseport_socket(host: str, port: int, backlog: int = 2048) -> socket.socket:
+    """Returns a listening TCP socket on (host, port) with SO_REUSEADDR and SO_REUSEPORT."""
+    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                      flags=socket.AI_PASSIVE)[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        sock.bind(addr)
+        sock.listen(backlog)
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
+def check_port_free(host: str, port: int) -> None:
+    """Raises ValueError naming the setting when the port is taken."""
+    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                      flags=socket.AI_PASSIVE)[0]
+    with socket.socket(family, kind, proto) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT leftovers are fine
+        try:
+            probe.bind(addr)
+        except OSError as exc:
+            raise ValueError(f"CADRET_PORT / --port {port}: cannot listen on {host}:{port} ({exc.strerror})") from None
+
+
+def _follow_parent(parent: int) -> None:  # pragma: no cover - child process
+    """Stops this server process (gracefully) once its supervisor is gone, even killed."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _signal_started(server, started) -> None:  # pragma: no cover - child process
+    while not server.started and not server.should_exit:
+        time.sleep(0.05)
+    if server.started:
+        started.set()
+
+
+def _serve_one(host: str, port: int, log_level: str, parent: int, started) -> None:  # pragma: no cover - child
+    """One server process: its own socket, the app built from the CADRET_* environment."""
+    import uvicorn
+
+    # its own process group: a terminal's Ctrl+C reaches only the supervisor, which then
+    # stops each process once (a second signal would make uvicorn drop open connections)
+    os.setpgid(0, 0)
+    threading.Thread(target=_follow_parent, args=(parent,), daemon=True).start()
+    sock = reuseport_socket(host, port)
+    config = uvicorn.Config("service.app:create_app", factory=True, log_level=log_level)
+    server = uvicorn.Server(config)
+    threading.Thread(target=_signal_started, args=(server, started), daemon=True).start()
+    server.run(sockets=[sock])
+
+
+def _forget_metrics(pid: int) -> None:
+    """Drops a dead process's live gauges from the Prometheus multiprocess folder (it could
+    not do so itself when it was killed); its counters stay in the sums, as they should."""
+    if os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+        from prometheus_client import multiprocess
+
+        multiprocess.mark_process_dead(pid)
+
+
+class Supervisor:
+    """Starts ``processes`` server processes, restarts those that die, stops them on
+    SIGTERM / SIGINT (each finishes its requests: uvicorn's graceful shutdown)."""
+
+    def __init__(self, processes: int, host: str, port: int, log_level: str = "info",
+                 max_restarts: int = 5, stop_timeout: float = 30.0) -> None:
+        if processes < 1:
+            raise ValueError(f"`processes` must be >= 1, got {processes}")
+        self.processes = processes
+        self.host, self.port, self.log_level = host, port, log_level
+        self.max_restarts = max_restarts
+        self._restarts: list[float] = []  # times of recent restarts
+        self.stop_timeout = stop_timeout
+        self._ctx = multiprocessing.get_context("spawn")  # fresh interpreters: no forked torch state
+        self._stop = threading.Event()
+        self._children: list[tuple[multiprocessing.process.BaseProcess, object]] = []
+
+    def _start_one(self):
+        started = self._ctx.Event()  # set by the process once its server accepts connections
+        proc = self._ctx.Process(target=_serve_one, name="cadret-server", daemon=False,
+                                 args=(self.host, self.port, self.log_level, os.getpid(), started))
+        proc.start()
+        return proc, started
+
+    def run(self) -> int:
+        """Runs until a signal (exit status 0) or a process failing at start (status 1)."""
+        check_port_free(self.host, self.port)
+        previous = {s: signal.signal(s, lambda *_: self._stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+        status = 0
+        try:
+            self._children = [self._start_one() for _ in range(self.processes)]
+            log.info("supervisor %d: %d server processes on %s:%d (SO_REUSEPORT): pids %s",
+                     os.getpid(), self.processes, self.host, self.port,
+                     [p.pid for p, _ in self._children])
+            while not self._stop.wait(0.5):
+                for i, (proc, started) in enumerate(self._children):
+                    if proc.is_alive():
+                        continue
+                    now = time.monotonic()
+                    self._restarts = [t for t in self._restarts if now - t < 60.0] + [now]
+                    if not started.is_set() or len(self._restarts) >= self.max_restarts:
+                        why = "before its server started" if not started.is_set() else (
+                            f"the {len(self._restarts)}th time within a minute")
+                        log.error("server process %d exited (status %s) %s: stopping", proc.pid, proc.exitcode, why)
+                        status = 1
+                        self._stop.set()
+                        break
+                    log.warning("server process %d exited (status %s): starting another", proc.pid, proc.exitcode)
+                    _forget_metrics(proc.pid)
+                    self._children[i] = self._start_one()
+        finally:
+            self._shutdown()
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        return status
+
+    def _shutdown(self) -> None:
+        for proc, _ in self._children:
+            if proc.is_alive():
+                proc.terminate()  # SIGTERM: uvicorn stops accepting and finishes what it has
+        deadline = time.monotonic() + self.stop_timeout
+        for proc, _ in self._children:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                log.warning("server process %d did not stop in %.0f s: killed", proc.pid, self.stop_timeout)
+                proc.kill()
+                proc.join(5)
