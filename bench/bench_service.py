@@ -13,8 +13,11 @@ Prints:
 - throughput with 16 concurrent clients as a share of the raw batched encoder throughput
   measured in the same run: embed_numpy at batch 64 in four set-ups (eager or frozen
   encoder; one caller with 2 torch threads, or 2 callers with 1 thread each); the share is
-  taken of the best of the four, so no set-up flatters the service. Once per value of
-  --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
+  taken of the best of the four, so no set-up flatters the service. The raw encoder runs
+  in this process while the server idles. Then --rounds rounds (3): the best set-up again,
+  and every load; each share is of its own round's raw figure (the host's speed drifts over
+  minutes on this shared machine), and the median over the rounds is printed. Loads: once
+  per value of --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
   objects in one call, as a reconstruction app sends them; Scan2CAD rooms hold ~6-10).
   The 16 clients are Python threads on the same machine (httpx, the body encoded once), so
   their own HTTP cost is counted against the service. When `wrk` (a C load generator) is
@@ -94,6 +97,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of each throughput run")
     ap.add_argument("--objects-per-request", default="1,8",
                     help="comma-separated objects per /retrieve call for the throughput runs")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="throughput rounds (raw encoder + every load each); medians are printed")
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
@@ -217,71 +222,87 @@ def main() -> int:
                 w.join(60)
             return served, (s1 - s0) / max(c1 - c0, 1.0)
 
-        loads = {int(n): throughput(int(n)) for n in args.objects_per_request.split(",")}
-        wrk_loads = {}
-        if shutil.which("wrk"):
-            for n in loads:
-                out = subprocess.run(
-                    ["bash", str(REPO / "bench" / "wrk_retrieve.sh"), base, "16", str(int(args.seconds)), str(n)],
-                    capture_output=True, text=True, check=True,
-                ).stdout
-                line = next(ln for ln in out.splitlines() if ln.startswith("Requests/sec:"))
-                wrk_loads[n] = float(line.split()[1]) * n
+        def wrk(per_request: int) -> float:
+            out = subprocess.run(
+                ["bash", str(REPO / "bench" / "wrk_retrieve.sh"), base, "16", str(int(args.seconds)), str(per_request)],
+                capture_output=True, text=True, check=True,
+            ).stdout
+            line = next(ln for ln in out.splitlines() if ln.startswith("Requests/sec:"))
+            return float(line.split()[1]) * per_request
+
+        # the raw batched encoder, in this process, on the same cores while the server idles
+        import torch
+
+        from model.checkpoint import load_checkpoint
+        from model.encoder import FrozenEncoder, embed_numpy
+        from service.defaults import resolve_checkpoint
+        from service.settings import Settings
+
+        loaded = load_checkpoint(resolve_checkpoint(Settings(cache_dir=cache)))
+        eager = loaded.encoder.eval()
+        frozen = FrozenEncoder(eager)
+        occ = np.repeat(vox.occupancy[None], 64, axis=0)
+        scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
+        cores = args.threads * args.workers * args.processes  # what the server was given
+
+        def raw_throughput(encoder, callers: int, seconds: float = 8.0) -> float:
+            counts = [0] * callers
+            stop = threading.Event()
+
+            def call(i: int) -> None:
+                torch.set_num_threads(cores // callers)
+                embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
+                while not stop.is_set():
+                    embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
+                    counts[i] += 64
+
+            threads = [threading.Thread(target=call, args=(i,)) for i in range(callers)]
+            for t in threads:
+                t.start()
+            time.sleep(1.0)  # warm-up
+            start, t0 = sum(counts), time.perf_counter()
+            time.sleep(seconds)
+            done = (sum(counts) - start) / (time.perf_counter() - t0)
+            stop.set()
+            for t in threads:
+                t.join()
+            return done
+
+        setups = {}
+        for name, encoder in (("eager", eager), ("frozen", frozen)):
+            for callers in sorted({1, cores}):
+                setups[f"{name}, {callers} caller(s) x {cores // callers} torch thread(s)"] = (encoder, callers)
+        raws = {label: raw_throughput(*setup) for label, setup in setups.items()}
+        for label, value in raws.items():
+            print(f"raw batched encoder (batch 64, {label}): {value:.1f} objects/s")
+        best = max(raws, key=raws.get)
+        print(f"best raw set-up: {best}")
+
+        # rounds: the best raw set-up again, then every load; each share is taken of the raw
+        # figure of its own round, so a host that slows down during the run shifts both
+        per = [int(n) for n in args.objects_per_request.split(",")]
+        shares: dict[str, list[float]] = {}
+        for r in range(1, args.rounds + 1):
+            raw = raw_throughput(*setups[best])
+            print(f"round {r}: raw batched encoder ({best}): {raw:.1f} objects/s")
+            for n in per:
+                served, mean_batch = throughput(n)
+                key = f"16 httpx clients, {n} object(s) per request"
+                shares.setdefault(key, []).append(served / raw)
+                print(f"round {r}: {key}: {served:.1f} objects/s (mean encoder batch {mean_batch:.1f}) "
+                      f"= {100 * served / raw:.0f}% of raw")
+            if shutil.which("wrk"):
+                for n in per:
+                    served = wrk(n)
+                    key = f"wrk 16 connections, {n} object(s) per request"
+                    shares.setdefault(key, []).append(served / raw)
+                    print(f"round {r}: {key}: {served:.1f} objects/s = {100 * served / raw:.0f}% of raw")
     finally:
         stop_server(proc)
 
-    # raw batched encoder throughput on the same cores, server stopped (same machine, same run)
-    import torch
-
-    from model.checkpoint import load_checkpoint
-    from model.encoder import FrozenEncoder, embed_numpy
-    from service.defaults import resolve_checkpoint
-    from service.settings import Settings
-
-    loaded = load_checkpoint(resolve_checkpoint(Settings(cache_dir=cache)))
-    eager = loaded.encoder.eval()
-    frozen = FrozenEncoder(eager)
-    occ = np.repeat(vox.occupancy[None], 64, axis=0)
-    scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
-    cores = args.threads * args.workers * args.processes  # what the server was given
-
-    def raw_throughput(encoder, callers: int, seconds: float = 8.0) -> float:
-        counts = [0] * callers
-        stop = threading.Event()
-
-        def call(i: int) -> None:
-            torch.set_num_threads(cores // callers)
-            embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
-            while not stop.is_set():
-                embed_numpy(encoder, occ, scale, batch_size=64, device="cpu")
-                counts[i] += 64
-
-        threads = [threading.Thread(target=call, args=(i,)) for i in range(callers)]
-        for t in threads:
-            t.start()
-        time.sleep(1.0)  # warm-up
-        start, t0 = sum(counts), time.perf_counter()
-        time.sleep(seconds)
-        done = (sum(counts) - start) / (time.perf_counter() - t0)
-        stop.set()
-        for t in threads:
-            t.join()
-        return done
-
-    raws = {}
-    for name, encoder in (("eager", eager), ("frozen", frozen)):
-        for callers in sorted({1, cores}):
-            raws[f"{name}, {callers} caller(s) x {cores // callers} torch thread(s)"] = raw_throughput(encoder, callers)
-    for name, value in raws.items():
-        print(f"raw batched encoder (batch 64, {name}): {value:.1f} objects/s")
-    raw = max(raws.values())
-    print(f"raw batched encoder, best of the above: {raw:.1f} objects/s")
-    for per_request, (served, mean_batch) in loads.items():
-        print(f"throughput, 16 concurrent clients, {per_request} object(s) per request: {served:.1f} "
-              f"objects/s (mean encoder batch {mean_batch:.1f}) = {100 * served / raw:.0f}% of the best raw encoder")
-    for per_request, served in wrk_loads.items():
-        print(f"throughput, wrk 16 connections, {per_request} object(s) per request: {served:.1f} "
-              f"objects/s = {100 * served / raw:.0f}% of the best raw encoder")
+    for key, values in shares.items():
+        print(f"throughput share, {key}: median {100 * float(np.median(values)):.0f}% of the raw encoder "
+              f"(rounds: {', '.join(f'{100 * v:.0f}%' for v in values)})")
     return 0
 
 
