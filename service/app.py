@@ -9,6 +9,7 @@ generates and embeds 3,049 CADs; a warm start loads the persisted index).
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import os
 import threading
@@ -151,6 +152,12 @@ def _startup(app: FastAPI) -> None:
                 claim_current(settings)
         app.state.holder.swap(serving)
         app.state.metrics.set_index(serving.version, serving.index.size, serving.index.index_type, serving.trained)
+        if app.state.freeze_gc:
+            # what start-up made (modules, torch, the index) stays for the process's life: out
+            # of the collector's generations, each full collection walks ~0.2k objects instead
+            # of ~230k (a 145 ms stop of the event loop, measured under load)
+            gc.collect()
+            gc.freeze()
         state.seconds = time.perf_counter() - start
         state.stage = "ready"
         log.info(
@@ -169,8 +176,15 @@ def _startup(app: FastAPI) -> None:
         state.finished.set()
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """Returns the service app for ``settings`` (default: read from the environment)."""
+def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = None) -> FastAPI:
+    """Returns the service app for ``settings`` (default: read from the environment).
+
+    ``freeze_gc`` (default: True when the settings come from the environment, as in the
+    processes of `cadret serve`) moves everything start-up allocated out of the garbage
+    collector's reach (``gc.freeze``) once the index is live. Apps built with explicit
+    settings (tests, embedding) leave the collector alone, so they can be freed."""
+    if freeze_gc is None:
+        freeze_gc = settings is None
     settings = settings or Settings()
     metrics = ServiceMetrics()
 
@@ -220,6 +234,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.holder = IndexHolder()
     app.state.startup = StartupState()
+    app.state.freeze_gc = bool(freeze_gc)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
     register_error_handlers(app)
     for router in ROUTERS:

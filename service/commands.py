@@ -71,7 +71,7 @@ def _serve(args: argparse.Namespace) -> int:
     if settings.processes == 1:
         from service.app import create_app
 
-        uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=level, workers=1)
+        uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1)
         return 0
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():

@@ -152,3 +152,27 @@ def test_concurrent_requests_are_batched(make_settings, cad_db, db_ids, helpers)
     assert calls < 17  # 17 concurrent requests shared encoder calls
     assert sum(searches) == 17 and len(searches) < 17  # and FAISS calls
     assert os.cpu_count() and np.isfinite(calls)
+
+
+def test_served_app_freezes_its_startup_objects(make_settings):
+    """`cadret serve`'s app moves start-up's objects out of the collector (gc.freeze) once the
+    index is live; an app built with explicit settings leaves the collector alone."""
+    import gc
+
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app, wait_ready
+
+    gc.unfreeze()
+    plain = create_app(make_settings())
+    with TestClient(plain):
+        wait_ready(plain, timeout=120)
+        assert gc.get_freeze_count() == 0
+    served = create_app(make_settings(), freeze_gc=True)
+    try:
+        with TestClient(served) as client:
+            wait_ready(served, timeout=120)
+            assert gc.get_freeze_count() > 10_000  # torch, the modules, the index
+            assert client.get("/health/ready").status_code == 200
+    finally:
+        gc.unfreeze()
