@@ -25,11 +25,10 @@ from service.metrics import BodyLimitMiddleware, MetricsMiddleware, ServiceMetri
 from service.rebuild import RebuildManager, build_serving_index
 from service.routes import ROUTERS
 from service.session import IndexFollower
-from service.settings import Settings
+from service.settings import LOG_FORMAT, Settings
 from service.state import IndexHolder
 
 log = logging.getLogger("cadret.service")
-LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s [%(process)d]: %(message)s"
 
 API_DESCRIPTION = """CAD retrieval for scanned objects.
 

@@ -52,10 +52,8 @@ def _serve(args: argparse.Namespace) -> int:
     import tempfile
     import uuid
 
-    import uvicorn
-
-    from service.app import LOG_FORMAT
-    from service.settings import Settings
+    # the supervisor itself stays light: the server processes import the app
+    from service.settings import LOG_FORMAT, Settings
 
     overrides = {
         k: v
@@ -69,6 +67,8 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=settings.log_level.upper(), format=LOG_FORMAT)
     level = settings.log_level.lower()
     if settings.processes == 1:
+        import uvicorn
+
         from service.app import create_app
 
         uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1)

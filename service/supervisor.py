@@ -29,8 +29,12 @@ import time
 log = logging.getLogger("cadret.service")
 
 
-def reuseport_socket(host: str, port: int, backlog: int = 2048) -> socket.socket:
-    """Returns a listening TCP socket on (host, port) with SO_REUSEADDR and SO_REUSEPORT."""
+def reuseport_socket(host: str, port: int) -> socket.socket:
+    """Returns a TCP socket bound to (host, port) with SO_REUSEADDR and SO_REUSEPORT.
+
+    It is not listening yet: uvicorn's server calls listen() once the app is loaded, and only
+    listening sockets receive connections, so none waits in the queue of a process that is
+    still importing."""
     family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
                                                       flags=socket.AI_PASSIVE)[0]
     sock = socket.socket(family, kind, proto)
@@ -38,7 +42,6 @@ def reuseport_socket(host: str, port: int, backlog: int = 2048) -> socket.socket
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         sock.bind(addr)
-        sock.listen(backlog)
     except BaseException:
         sock.close()
         raise
