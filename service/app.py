@@ -134,11 +134,16 @@ def _startup(app: FastAPI) -> None:
 
         with startup_lock(settings, on_wait=waiting):
             adopted = session_owns_current(settings)
+            serving = None
             if adopted is not None:
                 state.stage = "loading the session's index"
-                serving = load_serving_version(settings, adopted)
-                state.checkpoint, state.cad_root, state.built = serving.checkpoint_path, serving.cad_root, False
-            else:
+                try:
+                    serving = load_serving_version(settings, adopted)
+                    state.checkpoint, state.cad_root, state.built = serving.checkpoint_path, serving.cad_root, False
+                except Exception as exc:  # e.g. damaged on disk: start as configured instead
+                    log.warning("could not adopt the session's index %s (%s): starting from the "
+                                "configured folder and checkpoint", adopted, exc)
+            if serving is None:
                 state.stage = "checkpoint"
                 state.checkpoint = resolve_checkpoint(settings)
                 state.stage = "database"

@@ -263,3 +263,18 @@ def test_serve_refuses_a_port_in_use(tmp_path):
                              cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert f"CADRET_PORT / --port {port}" in out.stderr and "in use" in out.stderr
+
+
+def test_a_process_that_cannot_adopt_a_damaged_index_starts_as_configured(make_client, session_kw, make_settings):
+    from index.store import IndexStore
+
+    a = make_client(**session_kw)
+    live = a.get("/index").json()["version"]
+    store = IndexStore(make_settings().index_dir)
+    path = store.versions_dir / live / "embeddings.npy"
+    path.write_bytes(path.read_bytes()[:-16])  # damaged on disk after a loaded it
+    b = make_client(**session_kw)  # restarted into the session: adopting fails, it rebuilds
+    info = b.get("/index").json()
+    assert b.get("/health/ready").status_code == 200
+    assert info["version"] != live and info["count"] == 48
+    assert b.app.state.startup.built is True
