@@ -1,7 +1,8 @@
 """Admin rebuild jobs: build a new index in the background, validate it, swap it in atomically.
 
-One job at a time, across all processes of the service (a second request gets 409). The job builds from the caches (a new CAD
-folder re-voxelises only new meshes; a new checkpoint re-embeds, a known one does not),
+One job at a time, across all processes of the service (a second request gets 409). The job
+builds from the caches (a new CAD folder re-voxelises only new meshes; a new checkpoint
+re-embeds, a known one does not),
 validates the result (count; every probed CAD retrieves itself first through the new
 encoder), persists it as a new version, swaps the live snapshot and only then moves the
 store's ``CURRENT``. Queries in flight keep the snapshot they hold; a failure at any step
@@ -159,10 +160,16 @@ class JobFiles:
         write_text_atomic(self.path(job.id), json.dumps(job.to_file(), sort_keys=True))
 
     def read(self, job_id: str) -> dict | None:
+        """Returns a job's state, or None when there is no readable state file."""
         try:
-            return json.loads(self.path(job_id).read_text(encoding="utf-8"))
-        except (FileNotFoundError, ValueError):
+            data = json.loads(self.path(job_id).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
             return None
+        needed = ("id", "status", "stage", "done", "total", "created", "cad_root", "checkpoint", "index_type")
+        if not isinstance(data, dict) or any(k not in data for k in needed):
+            log.warning("rebuild job state file %s is not readable: ignored", self.path(job_id))
+            return None
+        return data
 
     def set_running(self, job_id: str | None) -> None:
         if job_id is None:
