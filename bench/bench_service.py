@@ -125,7 +125,7 @@ def main() -> int:
     env.update(
         CADRET_CAD_ROOT=str(db), CADRET_CACHE_DIR=str(cache), CADRET_TORCH_THREADS=str(args.threads),
         CADRET_ENCODER_WORKERS=str(args.workers), CADRET_PROCESSES=str(args.processes),
-        CADRET_FAISS_THREADS="1", CADRET_MAX_BATCH="64", CADRET_MAX_WAIT_MS="2", CADRET_LOG_LEVEL="warning",
+        CADRET_FAISS_THREADS="1", CADRET_MAX_BATCH="64", CADRET_MAX_WAIT_MS="0", CADRET_LOG_LEVEL="warning",
     )
     env.pop("CADRET_CHECKPOINT", None)
 
