@@ -22,7 +22,7 @@ services:
       CADRET_CHECKPOINT: ${CADRET_CHECKPOINT:-/opt/cadret/checkpoints/default}
       # pin the thread pools to the CPUs given to the container (see `cpus` below)
       # one server process per CPU, each with 1 single-threaded encoder worker: 2 x 1 served
-      # 1.8x / 1.2x the requests of 1 process x 2 workers (docs/benchmarks/service.md). Set
+      # 1.65x / 1.31x the requests of 1 process x 2 workers (docs/benchmarks/service.md). Set
       # explicitly: `cpus` is a quota, so the container still sees every core of the host
       CADRET_PROCESSES: ${CADRET_PROCESSES:-2}
       CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-1}

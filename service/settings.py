@@ -40,7 +40,7 @@ def _cores() -> int:
 
 def _default_processes() -> int:
     # one server process per core, at most 4: each has its own event loop and GIL
-    # (2 processes x 1 encoder worker serve 1.8x / 1.2x the requests of 1 process x 2 workers
+    # (2 processes x 1 encoder worker serve 1.65x / 1.31x the requests of 1 process x 2 workers
     # on 2 cores, 1 / 8 objects per request; docs/benchmarks/service.md)
     return max(1, min(4, _cores()))
 
