@@ -17,13 +17,11 @@ raises `IndexCorruptError` naming it and is never loaded.
 from __future__ import annotations
 
 import datetime as _dt
-import fcntl
 import io
 import json
 import os
 import shutil
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,6 +29,7 @@ import numpy as np
 
 from cadret.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
 from cadret.digest import sha256_bytes
+from cadret.locks import locked
 from index.faiss_index import CadIndex, CadRecord
 
 STORE_FORMAT = 1
@@ -128,16 +127,9 @@ class IndexStore:
     def current_file(self) -> Path:
         return self.root / "CURRENT"
 
-    @contextmanager
     def _locked(self):
         """Serialises writers (threads or processes) on this store."""
-        self.root.mkdir(parents=True, exist_ok=True)
-        with open(self.root / ".lock", "a+b") as fh:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        return locked(self.root / ".lock")
 
     def current_version(self) -> str | None:
         """Returns the name of the live version, or None when the store is empty."""

@@ -19,7 +19,6 @@ processes pick the new version up from the store's ``CURRENT`` (service/session.
 from __future__ import annotations
 
 import datetime as _dt
-import fcntl
 import hmac
 import json
 import logging
@@ -32,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cadret.atomic import write_text_atomic
+from cadret.locks import is_locked, try_lock
 from service.errors import (
     AdminDisabledError,
     ForbiddenPathError,
@@ -139,22 +139,11 @@ class JobFiles:
 
     def try_lock(self):
         """Returns the open lock file, locked; None while another job holds it."""
-        self.root.mkdir(parents=True, exist_ok=True)
-        fh = open(self.root / ".lock", "a+b")
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-            return None
-        return fh
+        return try_lock(self.root / ".lock")
 
     def locked(self) -> bool:
         """Returns True while some process holds the lock (a job runs)."""
-        fh = self.try_lock()
-        if fh is None:
-            return True
-        fh.close()  # closing the file releases the lock
-        return False
+        return is_locked(self.root / ".lock")
 
     def write(self, job: Job) -> None:
         write_text_atomic(self.path(job.id), json.dumps(job.to_file(), sort_keys=True))
@@ -203,7 +192,6 @@ class RebuildManager:
         self.swap_lock = threading.Lock()
         self._lock = threading.Lock()
         self._jobs: dict[str, Job] = {}
-        self._running: str | None = None
         self._lock_file = None
         self._thread: threading.Thread | None = None
 
@@ -226,9 +214,7 @@ class RebuildManager:
     def start(self, cad_root: Path, checkpoint: Path, index_type: str) -> Job:
         """Starts a job; JobRunningError (409) while another one runs in any process."""
         with self._lock:
-            if self._running is not None:
-                raise JobRunningError(f"rebuild job {self._running} is still running")
-            lock_file = self.files.try_lock()
+            lock_file = self.files.try_lock()  # also held against this process's own running job
             if lock_file is None:
                 other = self.files.running() or "of another process"
                 raise JobRunningError(f"rebuild job {other} is still running")
@@ -241,7 +227,6 @@ class RebuildManager:
                 lock_file.close()
                 raise
             self._jobs[job.id] = job
-            self._running = job.id
             self._lock_file = lock_file
         self._thread = threading.Thread(target=self._run, args=(job,), name=f"rebuild-{job.id[:8]}", daemon=True)
         self._thread.start()
@@ -310,7 +295,6 @@ class RebuildManager:
                     if self._lock_file is not None:
                         self._lock_file.close()
                         self._lock_file = None
-                    self._running = None
 
 
 @dataclass
@@ -342,8 +326,6 @@ def build_serving_index(
     from index.build import load_or_build
     from index.store import IndexStore
     from model.checkpoint import load_checkpoint
-    from model.encoder import FrozenEncoder
-    from service.state import ServingIndex
 
     loaded = load_checkpoint(checkpoint)
     loaded.encoder.eval()
@@ -359,19 +341,24 @@ def build_serving_index(
         make_current=swap_current,
         checkpoint_path=checkpoint,
     )
-    store = IndexStore(settings.index_dir)
-    built = result is not None
-    # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
-    encoder = FrozenEncoder(loaded.encoder)
-    serving = ServingIndex(
+    serving = _serving_index(stored, loaded, checkpoint, cad_root)
+    return BuiltServing(serving=serving, store=IndexStore(settings.index_dir), built=result is not None)
+
+
+def _serving_index(stored, loaded, checkpoint: Path, cad_root: Path):
+    """Returns the ServingIndex of a loaded store version and the checkpoint it was embedded with."""
+    from model.encoder import FrozenEncoder
+    from service.state import ServingIndex
+
+    return ServingIndex(
         index=stored.index,
         manifest=stored.manifest,
-        encoder=encoder,
+        # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
+        encoder=FrozenEncoder(loaded.encoder),
         checkpoint_path=Path(checkpoint),
         checkpoint_record=dict(loaded.record or {}),
         cad_root=Path(cad_root),
     )
-    return BuiltServing(serving=serving, store=store, built=built)
 
 
 def load_serving_version(settings: Settings, version: str):
@@ -385,9 +372,7 @@ def load_serving_version(settings: Settings, version: str):
     """
     from index.store import IndexMismatchError, IndexStore
     from model.checkpoint import load_checkpoint
-    from model.encoder import FrozenEncoder
     from service.defaults import resolve_checkpoint
-    from service.state import ServingIndex
 
     stored = IndexStore(settings.index_dir).load(version)
     m = stored.manifest
@@ -397,11 +382,4 @@ def load_serving_version(settings: Settings, version: str):
         raise IndexMismatchError(stored.path / "manifest.json", "checkpoint_hash", m.checkpoint_hash,
                                  f"{loaded.content_hash} (the checkpoint in {checkpoint})")
     loaded.encoder.eval()
-    return ServingIndex(
-        index=stored.index,
-        manifest=m,
-        encoder=FrozenEncoder(loaded.encoder),
-        checkpoint_path=checkpoint,
-        checkpoint_record=dict(loaded.record or {}),
-        cad_root=Path(m.catalog_root),
-    )
+    return _serving_index(stored, loaded, checkpoint, Path(m.catalog_root))

@@ -20,36 +20,22 @@ each with its own event loop, GIL and encoder workers, and gives them one sessio
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import threading
-from contextlib import contextmanager
 from pathlib import Path
 
 from cadret.atomic import write_text_atomic
+from cadret.locks import locked
 from index.store import IndexStore
 from service.settings import Settings
 
 log = logging.getLogger("cadret.service")
 
 
-@contextmanager
 def startup_lock(settings: Settings, on_wait=None):
-    """Holds the exclusive startup lock of ``settings.cache_dir`` (processes wait their turn);
+    """Holds the exclusive start-up lock of ``settings.cache_dir`` (processes wait their turn);
     ``on_wait()`` is called once when the lock is busy."""
-    path = Path(settings.cache_dir) / ".startup.lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+b") as fh:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if on_wait is not None:
-                on_wait()
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+    return locked(Path(settings.cache_dir) / ".startup.lock", on_wait=on_wait)
 
 
 def _session_file(settings: Settings) -> Path:

@@ -29,14 +29,20 @@ import time
 log = logging.getLogger("cadret.service")
 
 
+def _address(host: str, port: int):
+    """Returns (family, type, proto, address) to listen on (host, port)."""
+    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                      flags=socket.AI_PASSIVE)[0]
+    return family, kind, proto, addr
+
+
 def reuseport_socket(host: str, port: int) -> socket.socket:
     """Returns a TCP socket bound to (host, port) with SO_REUSEADDR and SO_REUSEPORT.
 
     It is not listening yet: uvicorn's server calls listen() once the app is loaded, and only
     listening sockets receive connections, so none waits in the queue of a process that is
     still importing."""
-    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
-                                                      flags=socket.AI_PASSIVE)[0]
+    family, kind, proto, addr = _address(host, port)
     sock = socket.socket(family, kind, proto)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -50,8 +56,7 @@ def reuseport_socket(host: str, port: int) -> socket.socket:
 
 def check_port_free(host: str, port: int) -> None:
     """Raises ValueError naming the setting when the port is taken."""
-    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
-                                                      flags=socket.AI_PASSIVE)[0]
+    family, kind, proto, addr = _address(host, port)
     with socket.socket(family, kind, proto) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT leftovers are fine
         try:
