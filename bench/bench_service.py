@@ -93,7 +93,9 @@ def main() -> int:
     ap.add_argument("--requests", type=int, default=200)
     ap.add_argument("--threads", type=int, default=1, help="CADRET_TORCH_THREADS of the server")
     ap.add_argument("--processes", type=int, default=2, help="CADRET_PROCESSES of the server")
-    ap.add_argument("--workers", type=int, default=1, help="CADRET_ENCODER_WORKERS of each server process")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="CADRET_ENCODER_WORKERS of each server process (0: the encoder runs in the "
+                    "event loop's thread); default: the service's default for --processes")
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of each throughput run")
     ap.add_argument("--objects-per-request", default="1,8",
                     help="comma-separated objects per /retrieve call for the throughput runs")
@@ -102,6 +104,10 @@ def main() -> int:
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
+    if args.workers is None:
+        from service.settings import Settings
+
+        args.workers = Settings(processes=args.processes).workers_per_process
     print(f"server: {args.processes} process(es) x {args.workers} encoder worker(s) x {args.threads} "
           f"torch thread(s); {os.cpu_count()} cores")
 
@@ -243,7 +249,8 @@ def main() -> int:
         frozen = FrozenEncoder(eager)
         occ = np.repeat(vox.occupancy[None], 64, axis=0)
         scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
-        cores = args.threads * args.workers * args.processes  # what the server was given
+        # what the server was given: 0 workers run the encoder in each process's loop thread
+        cores = args.threads * max(1, args.workers) * args.processes
 
         def raw_throughput(encoder, callers: int, seconds: float = 8.0) -> float:
             counts = [0] * callers

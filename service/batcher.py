@@ -20,6 +20,16 @@ An item may carry a `Search` (its index snapshot, k and filters): the worker thr
 searches, with one FAISS call for all items of the batch that share an index and k and have
 no filter, so the event loop never runs a search and a batch of B one-object requests costs
 one encoder call plus one search call.
+
+Inline (``workers=0``): the encoder and the search run in the event loop's own thread, which
+they block for the length of one call. This is what a process with one core should do (the
+default then; service/settings.py). Each hand-off to a worker thread and back wakes a thread
+on another core, and on this kind of machine a wake-up costs 30-120 us of CPU (measured with a
+semaphore ping-pong and ``run_in_executor`` of a 2 ms sleep), plus the GIL passed back and
+forth: per one-object request the loop thread spent ~0.8 ms of CPU with one worker thread.
+Inline, requests that arrive while a call runs wait in the socket buffers; once it returns
+the loop reads and parses them, the batcher lets it run ``INLINE_YIELDS`` iterations that bring
+no new request before the next call, and that call takes them all.
 """
 
 from __future__ import annotations
@@ -100,6 +110,10 @@ def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale
     return out
 
 
+INLINE_YIELDS = 2
+"""Inline batcher: loop iterations without a new request after which a batch goes."""
+
+
 class MicroBatcher:
     """Batches ``embed`` calls from concurrent coroutines into few encoder calls.
 
@@ -110,7 +124,8 @@ class MicroBatcher:
             than ``max_batch`` objects (0: take what is queued and go).
         on_batch: called with (objects, seconds) after each encoder call (metrics).
         thread_init: run once in each encoder thread (thread counts are per thread in OpenMP).
-        workers: encoder threads, i.e. encoder calls that may run at the same time.
+        workers: encoder threads, i.e. encoder calls that may run at the same time; 0: no
+            thread, the encoder runs in the event loop's own thread (see ``INLINE``).
         pin_threads: called with "encoder" / "search" in the encoder thread before each part.
     """
 
@@ -124,8 +139,8 @@ class MicroBatcher:
         workers: int = 1,
         pin_threads: Callable[[str], None] | None = None,
     ) -> None:
-        if workers < 1:
-            raise ValueError(f"`workers` must be >= 1, got {workers}")
+        if workers < 0:
+            raise ValueError(f"`workers` must be >= 0, got {workers}")
         if max_batch < 1:
             raise ValueError(f"`max_batch` must be >= 1, got {max_batch}")
         if max_wait_ms < 0:
@@ -141,7 +156,8 @@ class MicroBatcher:
         self._queue: asyncio.Queue[_Item] | None = None
         self._task: asyncio.Task | None = None
         self._free: asyncio.Semaphore | None = None  # free encoder workers
-        self._executor = ThreadPoolExecutor(
+        self.inline = self.workers == 0
+        self._executor = None if self.inline else ThreadPoolExecutor(
             max_workers=self.workers, thread_name_prefix="cadret-encoder", initializer=thread_init
         )
         self._pending: list[_Item] = []  # taken from the queue, not yet in a batch
@@ -151,7 +167,7 @@ class MicroBatcher:
         """Starts the worker on the running event loop."""
         if self._task is None:
             self._queue = asyncio.Queue()
-            self._free = asyncio.Semaphore(self.workers)
+            self._free = asyncio.Semaphore(max(1, self.workers))
             self._task = asyncio.get_running_loop().create_task(self._run())
 
     async def stop(self) -> None:
@@ -169,7 +185,8 @@ class MicroBatcher:
         for item in waiting:
             if not item.future.done():
                 item.future.set_exception(RuntimeError("service is shutting down"))
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
 
     async def embed(self, encoder: object, occupancy: np.ndarray, scale: np.ndarray,
                     search: Search | None = None):
@@ -210,12 +227,20 @@ class MicroBatcher:
         """Adds everything queued to the pending items, and waits up to ``max_wait`` for more
         while the first item's batch holds fewer than ``max_batch`` objects."""
         deadline = loop.time() + self.max_wait
+        idle = 0
         while self._count(self._pending[0].encoder) < self.max_batch:
             try:
                 self._pending.append(queue.get_nowait())
+                idle = 0
                 continue
             except asyncio.QueueEmpty:
                 pass
+            if self.inline and idle < INLINE_YIELDS:
+                # requests that arrived while the last batch ran are read and parsed by the loop
+                # in the next iterations: let it run them before the encoder blocks it again
+                idle += 1
+                await asyncio.sleep(0)
+                continue
             remaining = deadline - loop.time()
             if remaining <= 0:
                 break
@@ -249,9 +274,12 @@ class MicroBatcher:
         scale = np.concatenate([i.scale for i in live], axis=0)  # (B, 3)
         start = time.perf_counter()
         try:
-            results = await loop.run_in_executor(
-                self._executor, _embed_and_search, self.embed_fn, live[0].encoder, occ, scale, live,
-                self.pin_threads)
+            if self.inline:
+                results = _embed_and_search(self.embed_fn, live[0].encoder, occ, scale, live, self.pin_threads)
+            else:
+                results = await loop.run_in_executor(
+                    self._executor, _embed_and_search, self.embed_fn, live[0].encoder, occ, scale, live,
+                    self.pin_threads)
         except Exception as exc:  # the encoder or a search failed: every waiting request learns why
             for item in live:
                 if not item.future.done():

@@ -80,9 +80,11 @@ class Settings(BaseSettings):
         "encoder workers; rebuilds reach every process through the index store)",
     )
     encoder_workers: int | None = Field(
-        None, ge=1,
+        None, ge=0,
         description="encoder threads per process serving /retrieve (encoder calls that run side "
-        "by side); unset: the cores (at most 4) shared out among the processes, at least 1",
+        "by side); 0: no thread, each process runs the encoder in its event loop's thread; "
+        "unset: 0 when each process has at most one core, else the cores (at most 4) shared "
+        "out among the processes",
     )
     torch_threads: int = Field(
         1, ge=1, description="torch threads of each encoder worker and of the index build"
@@ -133,7 +135,10 @@ class Settings(BaseSettings):
         """Returns the encoder workers of each process (``encoder_workers``, or the default)."""
         if self.encoder_workers is not None:
             return self.encoder_workers
-        return max(1, min(4, _cores()) // self.processes)
+        per_process = min(4, _cores()) // self.processes
+        # a process with one core runs the encoder in its loop's thread: handing each batch to
+        # a thread and back costs more than it overlaps (docs/benchmarks/service.md, fifth session)
+        return 0 if per_process <= 1 else per_process
 
     @property
     def jobs_dir(self) -> Path:

@@ -85,8 +85,58 @@ def test_a_failing_call_fails_its_batch_and_the_workers_go_on():
 
 
 def test_bad_worker_count_is_rejected():
-    with pytest.raises(ValueError, match="`workers` must be >= 1"):
-        MicroBatcher(lambda *a: None, workers=0)
+    with pytest.raises(ValueError, match="`workers` must be >= 0"):
+        MicroBatcher(lambda *a: None, workers=-1)
+
+
+def test_inline_runs_in_the_loop_thread_and_batches_what_arrived_during_a_call():
+    """workers=0: the encoder runs in the event loop's thread (no thread hand-off). Requests
+    that arrive while a call blocks the loop (here: created by the call itself, some reaching
+    the batcher one loop iteration later, as a request read from a socket does) all go into
+    the next call, and each gets its own rows."""
+    threads, sizes, late = [], [], []
+
+    def embed(encoder, occ, scale):
+        threads.append(threading.get_ident())
+        sizes.append(len(occ))
+        if len(sizes) == 1:  # while the first call blocks the loop, six more requests come
+            for v in range(2, 8):
+                late.append(asyncio.ensure_future(arrive(v, hops=v % 2)))
+        return scale.copy()
+
+    batcher = MicroBatcher(embed, max_batch=64, max_wait_ms=0, workers=0)
+
+    async def arrive(v: int, hops: int):
+        for _ in range(hops):  # a request parsed one loop iteration after the others
+            await asyncio.sleep(0)
+        return await batcher.embed("enc", *_grids(v, v))
+
+    async def main():
+        await batcher.start()
+        try:
+            first = await batcher.embed("enc", *_grids(1, 1))
+            rest = await asyncio.gather(*late)
+            return [first, *rest], threading.get_ident()
+        finally:
+            await batcher.stop()
+
+    out, loop_thread = asyncio.run(main())
+    assert set(threads) == {loop_thread}
+    assert sizes == [1, sum(range(2, 8))] and batcher.calls == 2  # the six shared one call
+    for tag, emb in zip(range(1, 8), out, strict=True):
+        assert emb.shape == (tag, 3) and np.all(emb == tag)
+
+
+def test_inline_failing_call_fails_only_its_batch():
+    def embed(encoder, occ, scale):
+        if np.any(scale == 13):
+            raise RuntimeError("encoder broke on this batch")
+        return scale.copy()
+
+    batcher = MicroBatcher(embed, max_batch=1, max_wait_ms=0, workers=0)
+    out = _run(batcher, [_grids(1, v) for v in (12, 13, 14)])
+    assert np.all(out[0] == 12) and np.all(out[2] == 14)
+    assert isinstance(out[1], RuntimeError) and "broke" in str(out[1])
 
 
 @pytest.mark.parametrize("wait_ms, calls", [(0, 2), (300, 1)])

@@ -105,9 +105,34 @@ def test_threads_pinned(make_client):
     assert len({ident for ident, _, _ in seen}) == 2
     assert [(t, f) for _, t, f in seen] == [(1, 2), (1, 2)]
     assert client.portal.call(lambda: faiss.omp_get_max_threads()) == 2  # the event loop thread
-    client = make_client(torch_threads=2, faiss_threads=1)
+    client = make_client(torch_threads=2, faiss_threads=1, encoder_workers=1)
     assert client.app.state.batcher._executor.submit(torch.get_num_threads).result() == 2
     assert client.portal.call(lambda: faiss.omp_get_max_threads()) == 1
+
+
+def test_inline_encoder_runs_in_the_loop_thread_with_pinned_threads(make_client, cad_db, db_ids, helpers):
+    """encoder_workers=0: no encoder thread; the loop thread embeds with the torch count and
+    searches with the FAISS count, each pinned before its part, and retrieval works."""
+    import torch
+
+    client = make_client(torch_threads=2, faiss_threads=1, encoder_workers=0)
+    batcher = client.app.state.batcher
+    assert batcher.inline and batcher._executor is None
+    seen = []
+    pin = batcher.pin_threads
+
+    def spying_pin(kind: str) -> None:
+        pin(kind)
+        seen.append((kind, threading.get_ident(), torch.get_num_threads()))
+
+    batcher.pin_threads = spying_pin
+    vox = helpers.cad_voxels(cad_db, db_ids[0])
+    r = client.post("/retrieve", json={"objects": [helpers.packed_object(vox.occupancy, vox.scale)]})
+    assert r.status_code == 200, r.text
+    assert r.json()["results"][0]["matches"][0]["cad_id"] == db_ids[0]
+    loop_thread = client.portal.call(threading.get_ident)
+    assert [(k, t) for k, t, _ in seen] == [("encoder", loop_thread), ("search", loop_thread)]
+    assert seen[0][2] == 2  # torch's count while embedding
 
 
 def test_concurrent_requests_are_batched(make_settings, cad_db, db_ids, helpers):
