@@ -24,6 +24,7 @@ from service.errors import register_error_handlers
 from service.metrics import BodyLimitMiddleware, MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager, build_serving_index
 from service.routes import ROUTERS
+from service.routes.retrieve import RetrieveEntry, request_schemas
 from service.session import IndexFollower
 from service.settings import LOG_FORMAT, Settings
 from service.state import IndexHolder
@@ -180,7 +181,24 @@ def _startup(app: FastAPI) -> None:
         state.finished.set()
 
 
-def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = None) -> FastAPI:
+class ServiceApp(FastAPI):
+    """The FastAPI app with the service's own outer ASGI layers: metrics (outermost, so they
+    see every response, 413s included), the body limit, and the direct ``POST /retrieve`` entry
+    (service/routes/retrieve.py); FastAPI's own stack serves every other route behind them."""
+
+    def build_middleware_stack(self):
+        stack = RetrieveEntry(super().build_middleware_stack(), self)
+        stack = BodyLimitMiddleware(stack, max_bytes=self.state.settings.max_body_bytes)
+        return MetricsMiddleware(stack, metrics=self.state.metrics)
+
+    def openapi(self) -> dict:
+        if self.openapi_schema is None:
+            schema = super().openapi()  # sets self.openapi_schema
+            schema.setdefault("components", {}).setdefault("schemas", {}).update(request_schemas())
+        return self.openapi_schema
+
+
+def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = None) -> ServiceApp:
     """Returns the service app for ``settings`` (default: read from the environment).
 
     ``freeze_gc`` (default: True when the settings come from the environment, as in the
@@ -228,7 +246,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
             if not task.done():
                 log.info("shutting down while the startup build runs; it finishes in the background")
 
-    app = FastAPI(
+    app = ServiceApp(
         title="cadret",
         version="0.1.0",
         description=API_DESCRIPTION,
@@ -243,9 +261,6 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     register_error_handlers(app)
     for router in ROUTERS:
         app.include_router(router)
-    # outermost last: metrics see every response, 413s included
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app
 
 

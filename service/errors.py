@@ -34,10 +34,38 @@ class ServiceError(Exception):
     status = 500
     code = "internal_error"
 
-    def __init__(self, message: str, field: str | None = None) -> None:
+    def __init__(self, message: str, field: str | None = None, details: list[dict] | None = None) -> None:
         super().__init__(message)
         self.message = message
         self.field = field
+        self.details = details  # per-field problems, when there are several
+
+
+class InvalidRequestError(ServiceError):
+    """The body does not fit the request schema: pydantic's errors, each naming its field."""
+
+    status = 422
+    code = "invalid_request"
+
+    def __init__(self, errors: list[dict]) -> None:
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        field = format_loc(first.get("loc", ()))
+        details = [
+            {"field": format_loc(e.get("loc", ())), "message": str(e.get("msg", ""))} for e in errors[:20]
+        ]
+        super().__init__(f"{field}: {first.get('msg')}", field, details)
+
+
+class MalformedJsonError(ServiceError):
+    """The body is not JSON (position: the character where parsing failed, when known)."""
+
+    status = 422
+    code = "malformed_json"
+
+    def __init__(self, position: int | None, reason: str) -> None:
+        at = f" at character {position}" if position is not None else ""
+        message = f"body: not valid JSON{at} ({reason})"
+        super().__init__(message, "body", [{"field": "body", "message": message}])
 
 
 class InvalidInputError(ServiceError):
@@ -117,29 +145,32 @@ def error_json(status: int, code: str, message: str, field: str | None = None, *
     return JSONResponse({"error": body}, status_code=status, headers=headers)
 
 
+def service_error_response(exc: ServiceError) -> JSONResponse:
+    """Returns the JSON error response of a domain error."""
+    extra = {"details": exc.details} if exc.details is not None else {}
+    return error_json(exc.status, exc.code, exc.message, exc.field, **extra)
+
+
+def internal_error_response() -> JSONResponse:
+    """Returns the 500 answered for a fault of the service (the traceback goes to the log)."""
+    return error_json(500, "internal_error", "internal error of the service (logged)")
+
+
 def register_error_handlers(app: FastAPI) -> None:
     """Installs the exception handlers of the app."""
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return error_json(exc.status, exc.code, exc.message, exc.field)
+        return service_error_response(exc)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = exc.errors()
-        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
-        field = format_loc(first.get("loc", ()))
-        details = [
-            {"field": format_loc(e.get("loc", ())), "message": str(e.get("msg", ""))}
-            for e in errors[:20]
-        ]
-        if first.get("type") == "json_invalid":
+        if errors and errors[0].get("type") == "json_invalid":
             # pydantic puts the character offset where a field would be: ("body", 13)
-            where = [x for x in first.get("loc", ()) if isinstance(x, int)]
-            at = f" at character {where[-1]}" if where else ""
-            message = f"body: not valid JSON{at} ({first.get('msg')})"
-            return error_json(422, "malformed_json", message, "body", details=[{"field": "body", "message": message}])
-        return error_json(422, "invalid_request", f"{field}: {first.get('msg')}", field, details=details)
+            where = [x for x in errors[0].get("loc", ()) if isinstance(x, int)]
+            return service_error_response(MalformedJsonError(where[-1] if where else None, errors[0].get("msg")))
+        return service_error_response(InvalidRequestError(errors))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -12,15 +12,20 @@ from service.settings import SettingsDep
 from service.state import ServingIndex
 
 
+def current_serving(app) -> ServingIndex:
+    """Returns the app's live index snapshot; NotReadyError (503) before the first index."""
+    current = app.state.holder.current
+    if current is None:
+        raise NotReadyError(f"no index loaded yet ({app.state.startup.describe()})")
+    return current
+
+
 async def get_serving(request: Request) -> ServingIndex:
     """Returns the live index snapshot (held for the whole request); 503 before the first index.
 
     async: FastAPI runs a plain `def` dependency in its thread pool, a thread hop per request
     for an attribute read."""
-    current = request.app.state.holder.current
-    if current is None:
-        raise NotReadyError(f"no index loaded yet ({request.app.state.startup.describe()})")
-    return current
+    return current_serving(request.app)
 
 
 async def require_admin(
