@@ -14,11 +14,12 @@ Prints:
   measured in the same run: embed_numpy at batch 64 in four set-ups (eager or frozen
   encoder; one caller with 2 torch threads, or 2 callers with 1 thread each); the share is
   taken of the best of the four, so no set-up flatters the service. The raw encoder runs
-  in this process while the server idles. Then --rounds rounds (3): the best set-up again,
-  and every load; each share is of its own round's raw figure (the host's speed drifts over
-  minutes on this shared machine), and the median over the rounds is printed. Loads: once
-  per value of --objects-per-request: 1 (one object per call, the worst case) and 8 (a scanned room's
-  objects in one call, as a reconstruction app sends them; Scan2CAD rooms hold ~6-10).
+  in this process while the server idles. Then --rounds rounds (3) of every load, each load
+  between two 6 s measurements of the best set-up and its share taken of their mean (the
+  host's speed drifts within minutes on this shared machine); the median over the rounds is
+  printed. Loads: once per value of --objects-per-request: 1 (one object per call, the worst
+  case) and 8 (a scanned room's objects in one call, as a reconstruction app sends them;
+  Scan2CAD rooms hold ~6-10).
   The 16 clients are Python threads on the same machine (httpx, the body encoded once), so
   their own HTTP cost is counted against the service. When `wrk` (a C load generator) is
   on PATH, the same loads run again through bench/wrk_retrieve.sh (16 connections), whose
@@ -100,7 +101,7 @@ def main() -> int:
     ap.add_argument("--objects-per-request", default="1,8",
                     help="comma-separated objects per /retrieve call for the throughput runs")
     ap.add_argument("--rounds", type=int, default=3,
-                    help="throughput rounds (raw encoder + every load each); medians are printed")
+                    help="throughput rounds (every load, each between two raw measurements); medians are printed")
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
@@ -285,25 +286,27 @@ def main() -> int:
         best = max(raws, key=raws.get)
         print(f"best raw set-up: {best}")
 
-        # rounds: the best raw set-up again, then every load; each share is taken of the raw
-        # figure of its own round, so a host that slows down during the run shifts both
+        # rounds: every load, each between two measurements of the best raw set-up, and its
+        # share taken of their mean. The host's speed drifts within minutes on this shared
+        # machine (the raw figure moved 1,340-1,880 objects/s within one run): a raw figure
+        # measured on both sides of each load follows the drift; the median over the rounds
+        # is printed.
         per = [int(n) for n in args.objects_per_request.split(",")]
+        loads = [(f"16 httpx clients, {n} object(s) per request", n, throughput) for n in per]
+        if shutil.which("wrk"):
+            loads += [(f"wrk 16 connections, {n} object(s) per request", n, wrk) for n in per]
         shares: dict[str, list[float]] = {}
+        before = raw_throughput(*setups[best], seconds=6.0)
         for r in range(1, args.rounds + 1):
-            raw = raw_throughput(*setups[best])
-            print(f"round {r}: raw batched encoder ({best}): {raw:.1f} objects/s")
-            for n in per:
-                served, mean_batch = throughput(n)
-                key = f"16 httpx clients, {n} object(s) per request"
+            for key, n, load in loads:
+                result = load(n)
+                served, note = (result[0], f" (mean encoder batch {result[1]:.1f})") if isinstance(result, tuple) else (result, "")
+                after = raw_throughput(*setups[best], seconds=6.0)
+                raw = (before + after) / 2
                 shares.setdefault(key, []).append(served / raw)
-                print(f"round {r}: {key}: {served:.1f} objects/s (mean encoder batch {mean_batch:.1f}) "
-                      f"= {100 * served / raw:.0f}% of raw")
-            if shutil.which("wrk"):
-                for n in per:
-                    served = wrk(n)
-                    key = f"wrk 16 connections, {n} object(s) per request"
-                    shares.setdefault(key, []).append(served / raw)
-                    print(f"round {r}: {key}: {served:.1f} objects/s = {100 * served / raw:.0f}% of raw")
+                print(f"round {r}: {key}: {served:.1f} objects/s{note} = {100 * served / raw:.0f}% of raw "
+                      f"{raw:.0f} (before {before:.0f}, after {after:.0f})")
+                before = after
     finally:
         stop_server(proc)
 

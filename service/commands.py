@@ -71,7 +71,8 @@ def _serve(args: argparse.Namespace) -> int:
 
         from service.app import create_app
 
-        uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1)
+        uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1,
+                    access_log=settings.access_log)
         return 0
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():
@@ -82,7 +83,8 @@ def _serve(args: argparse.Namespace) -> int:
     from service.supervisor import Supervisor
 
     try:
-        return Supervisor(settings.processes, settings.host, settings.port, level).run()
+        return Supervisor(settings.processes, settings.host, settings.port, level,
+                          access_log=settings.access_log).run()
     finally:
         shutil.rmtree(metrics_dir, ignore_errors=True)
 

@@ -106,6 +106,12 @@ class Settings(BaseSettings):
     validate_probes: int = Field(64, ge=1, description="CADs probed when validating a rebuild")
     embed_batch: int = Field(64, ge=1, description="batch size when embedding the database")
     log_level: str = "info"
+    access_log: bool = Field(
+        False,
+        description="log one line per HTTP request (uvicorn's access log); off by default: "
+        "/metrics counts every request by route and status, and the line costs ~60-80 us of "
+        "CPU per request (5% of the one-object throughput, docs/benchmarks/service.md)",
+    )
     serve_session: str | None = Field(
         None,
         description="set by `cadret serve` for its processes: processes of one session share the "

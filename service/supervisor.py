@@ -79,7 +79,14 @@ def _signal_started(server, started) -> None:  # pragma: no cover - child proces
         started.set()
 
 
-def _serve_one(host: str, port: int, log_level: str, parent: int, started) -> None:  # pragma: no cover - child
+def server_config(log_level: str, access_log: bool):
+    """Returns the uvicorn configuration of a server process (the app built from CADRET_*)."""
+    import uvicorn
+
+    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log)
+
+
+def _serve_one(host: str, port: int, log_level: str, access_log: bool, parent: int, started) -> None:  # pragma: no cover - child
     """One server process: its own socket, the app built from the CADRET_* environment."""
     import uvicorn
 
@@ -88,8 +95,7 @@ def _serve_one(host: str, port: int, log_level: str, parent: int, started) -> No
     os.setpgid(0, 0)
     threading.Thread(target=_follow_parent, args=(parent,), daemon=True).start()
     sock = reuseport_socket(host, port)
-    config = uvicorn.Config("service.app:create_app", factory=True, log_level=log_level)
-    server = uvicorn.Server(config)
+    server = uvicorn.Server(server_config(log_level, access_log))
     threading.Thread(target=_signal_started, args=(server, started), daemon=True).start()
     server.run(sockets=[sock])
 
@@ -108,11 +114,11 @@ class Supervisor:
     SIGTERM / SIGINT (each finishes its requests: uvicorn's graceful shutdown)."""
 
     def __init__(self, processes: int, host: str, port: int, log_level: str = "info",
-                 max_restarts: int = 5, stop_timeout: float = 30.0) -> None:
+                 max_restarts: int = 5, stop_timeout: float = 30.0, access_log: bool = False) -> None:
         if processes < 1:
             raise ValueError(f"`processes` must be >= 1, got {processes}")
         self.processes = processes
-        self.host, self.port, self.log_level = host, port, log_level
+        self.host, self.port, self.log_level, self.access_log = host, port, log_level, access_log
         self.max_restarts = max_restarts
         self._restarts: list[float] = []  # times of recent restarts
         self.stop_timeout = stop_timeout
@@ -123,7 +129,7 @@ class Supervisor:
     def _start_one(self):
         started = self._ctx.Event()  # set by the process once its server accepts connections
         proc = self._ctx.Process(target=_serve_one, name="cadret-server", daemon=False,
-                                 args=(self.host, self.port, self.log_level, os.getpid(), started))
+                                 args=(self.host, self.port, self.log_level, self.access_log, os.getpid(), started))
         proc.start()
         return proc, started
 

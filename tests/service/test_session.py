@@ -179,8 +179,9 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
     env = dict(os.environ, CADRET_CAD_ROOT=str(cad_db), CADRET_CHECKPOINT=str(checkpoint_dir),
                CADRET_CACHE_DIR=str(cache_dir), CADRET_ADMIN_TOKEN=TOKEN,
                CADRET_ALLOWED_ROOTS=str(cad_db_b.parent), CADRET_FOLLOW_INTERVAL_S="0.2",
-               CADRET_TORCH_THREADS="1", CADRET_LOG_LEVEL="warning")
+               CADRET_TORCH_THREADS="1", CADRET_LOG_LEVEL="info")
     env.pop("PROMETHEUS_MULTIPROC_DIR", None)
+    env.pop("CADRET_ACCESS_LOG", None)
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--processes", "2", "--port", str(port)],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -249,7 +250,17 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
         except subprocess.TimeoutExpired:
             proc.kill()
         log.close()
-    assert proc.returncode == 0, (tmp_path / "serve.log").read_text()[-3000:]
+    text = (tmp_path / "serve.log").read_text()
+    assert proc.returncode == 0, text[-3000:]
+    assert "Application startup complete" in text  # info lines are logged ...
+    assert "POST /retrieve" not in text  # ... but no access log by default (CADRET_ACCESS_LOG)
+
+
+def test_server_processes_log_access_only_when_asked():
+    from service.supervisor import server_config
+
+    assert server_config("info", False).access_log is False
+    assert server_config("info", True).access_log is True
 
 
 def test_serve_refuses_a_port_in_use(tmp_path):
