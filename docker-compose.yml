@@ -21,11 +21,13 @@ services:
       CADRET_CACHE_DIR: /var/lib/cadret
       CADRET_CHECKPOINT: ${CADRET_CHECKPOINT:-/opt/cadret/checkpoints/default}
       # pin the thread pools to the CPUs given to the container (see `cpus` below)
-      # one server process per CPU, each with 1 single-threaded encoder worker: 2 x 1 served
-      # 1.65x / 1.31x the requests of 1 process x 2 workers (docs/benchmarks/service.md). Set
-      # explicitly: `cpus` is a quota, so the container still sees every core of the host
+      # one server process per CPU, each running its single-threaded encoder in its own event
+      # loop thread (ENCODER_WORKERS 0): 1.39x / 1.41x the one-object requests of 1 encoder
+      # thread per process, and 2 x 1 threads served 1.65x / 1.31x the requests of 1 process x
+      # 2 (docs/benchmarks/service.md). Set explicitly: `cpus` is a quota, so the container
+      # still sees every core of the host
       CADRET_PROCESSES: ${CADRET_PROCESSES:-2}
-      CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-1}
+      CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-0}
       CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-1}
       CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
       CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}

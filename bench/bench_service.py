@@ -191,7 +191,7 @@ def main() -> int:
             print(f"/retrieve points+box 100k points (JSON list): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({max(10, n_pts // 2)})")
 
         # throughput: 16 concurrent clients, N voxel objects per request
-        def throughput(per_request: int) -> tuple[float, float]:
+        def throughput(per_request: int) -> tuple[float, float, float]:
             body = dict(voxel_body, objects=voxel_body["objects"] * per_request)
             # encoded once: a client sends bytes; re-encoding the JSON per request would
             # charge the in-box clients' json.dumps to the service
@@ -218,16 +218,18 @@ def main() -> int:
                 w.start()
             time.sleep(2.0)  # ramp up
             with lock:
-                start_count, t0 = done[0], time.perf_counter()
+                start_count, t0, cpu0 = done[0], time.perf_counter(), time.process_time()
             c0, s0 = batch_stats()
             time.sleep(args.seconds)
             with lock:
-                served = (done[0] - start_count) / (time.perf_counter() - t0)
+                elapsed = time.perf_counter() - t0
+                served = (done[0] - start_count) / elapsed
+                client_cpu = (time.process_time() - cpu0) / elapsed  # this process = the clients
             c1, s1 = batch_stats()
             stop.set()
             for w in workers:
                 w.join(60)
-            return served, (s1 - s0) / max(c1 - c0, 1.0)
+            return served, (s1 - s0) / max(c1 - c0, 1.0), client_cpu
 
         def wrk(per_request: int) -> float:
             out = subprocess.run(
@@ -300,7 +302,11 @@ def main() -> int:
         for r in range(1, args.rounds + 1):
             for key, n, load in loads:
                 result = load(n)
-                served, note = (result[0], f" (mean encoder batch {result[1]:.1f})") if isinstance(result, tuple) else (result, "")
+                if isinstance(result, tuple):  # httpx: (objects/s, mean batch, the clients' CPU)
+                    served = result[0]
+                    note = f" (mean encoder batch {result[1]:.1f}; the clients used {100 * result[2]:.0f}% of a core)"
+                else:
+                    served, note = result, ""
                 after = raw_throughput(*setups[best], seconds=6.0)
                 raw = (before + after) / 2
                 shares.setdefault(key, []).append(served / raw)
