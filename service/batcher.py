@@ -24,9 +24,9 @@ one encoder call plus one search call.
 Inline (``workers=0``): the encoder and the search run in the event loop's own thread, which
 they block for the length of one call. This is what a process with one core should do (the
 default then; service/settings.py). Each hand-off to a worker thread and back wakes a thread
-on another core, and on this kind of machine a wake-up costs 30-120 us of CPU (measured with a
-semaphore ping-pong and ``run_in_executor`` of a 2 ms sleep), plus the GIL passed back and
-forth: per one-object request the loop thread spent ~0.8 ms of CPU with one worker thread.
+on another core, and on the machines measured (Firecracker VMs) a wake-up costs 30-120 us of
+CPU (a semaphore ping-pong; ``run_in_executor`` of a 2 ms sleep), plus the GIL passed back
+and forth: per one-object request the loop thread spent ~0.8 ms of CPU with one worker thread.
 Inline, requests that arrive while a call runs wait in the socket buffers; once it returns
 the loop reads and parses them, the batcher lets it run ``INLINE_YIELDS`` iterations that bring
 no new request before the next call, and that call takes them all.
@@ -125,8 +125,8 @@ class MicroBatcher:
         on_batch: called with (objects, seconds) after each encoder call (metrics).
         thread_init: run once in each encoder thread (thread counts are per thread in OpenMP).
         workers: encoder threads, i.e. encoder calls that may run at the same time; 0: no
-            thread, the encoder runs in the event loop's own thread (see ``INLINE``).
-        pin_threads: called with "encoder" / "search" in the encoder thread before each part.
+            thread, the encoder runs in the event loop's own thread (module docstring, "Inline").
+        pin_threads: called with "encoder" / "search" in the thread running a batch, before each part.
     """
 
     def __init__(
