@@ -21,17 +21,16 @@ bench/bench_service.py (``--work``: ``db-3049`` and its warm ``cache``).
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from bench.serving import free_port, stop_server, wait_ready, wrk_requests_per_s  # noqa: E402
 
 
 def serve(work: Path, port: int, entry: str) -> None:
@@ -63,36 +62,16 @@ def serve(work: Path, port: int, entry: str) -> None:
                 log_level="warning", access_log=False)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def measure(work: Path, entry: str, seconds: float) -> float:
-    port = _free_port()
+    """Returns wrk's requests/s against a fresh server of ``entry``."""
+    port = free_port()
     proc = subprocess.Popen([sys.executable, __file__, "--serve", entry, "--port", str(port), "--work", str(work)],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 300
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"server ({entry}) exited with {proc.returncode}")
-            try:
-                if httpx.get(base + "/health/ready", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"server ({entry}) not ready after 300 s")
-            time.sleep(0.1)
-        out = subprocess.run(["bash", str(REPO / "bench" / "wrk_retrieve.sh"), base, "16", str(int(seconds)), "1"],
-                             capture_output=True, text=True, check=True).stdout
-        return float(next(ln for ln in out.splitlines() if ln.startswith("Requests/sec:")).split()[1])
+        wait_ready(proc, port, f"server ({entry})", timeout=300)
+        return wrk_requests_per_s(f"http://127.0.0.1:{port}", seconds, 1)
     finally:
-        proc.terminate()
-        proc.wait(30)
+        stop_server(proc)
 
 
 def main() -> int:

@@ -33,7 +33,6 @@ import base64
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -46,11 +45,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from bench.serving import free_port, stop_server, wait_ready, wrk_requests_per_s  # noqa: E402
 
 
 def start_server(env: dict, port: int, log: Path) -> tuple[subprocess.Popen, float]:
@@ -61,25 +56,8 @@ def start_server(env: dict, port: int, log: Path) -> tuple[subprocess.Popen, flo
         [sys.executable, "-m", "cadret", "serve", "--port", str(port)],
         cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT,
     )
-    url = f"http://127.0.0.1:{port}/health/ready"
-    while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"server exited ({proc.returncode}); see {log}")
-        try:
-            r = httpx.get(url, timeout=1.0)
-            if r.status_code == 200:
-                return proc, time.perf_counter() - t0
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.02)
-
-
-def stop_server(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    try:
-        proc.wait(30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+    wait_ready(proc, port, f"server (see {log})")
+    return proc, time.perf_counter() - t0
 
 
 def percentiles(xs: list[float]) -> tuple[float, float]:
@@ -136,7 +114,7 @@ def main() -> int:
     )
     env.pop("CADRET_CHECKPOINT", None)
 
-    port = _free_port()
+    port = free_port()
     if args.warm_only:
         times = []
         for _ in range(args.warm_only):
@@ -191,7 +169,8 @@ def main() -> int:
             print(f"/retrieve points+box 100k points (JSON list): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({max(10, n_pts // 2)})")
 
         # throughput: 16 concurrent clients, N voxel objects per request
-        def throughput(per_request: int) -> tuple[float, float, float]:
+        def throughput(per_request: int) -> tuple[float, str]:
+            """Returns (objects/s of 16 httpx clients, a note: mean batch and the clients' CPU)."""
             body = dict(voxel_body, objects=voxel_body["objects"] * per_request)
             # encoded once: a client sends bytes; re-encoding the JSON per request would
             # charge the in-box clients' json.dumps to the service
@@ -229,15 +208,12 @@ def main() -> int:
             stop.set()
             for w in workers:
                 w.join(60)
-            return served, (s1 - s0) / max(c1 - c0, 1.0), client_cpu
+            mean_batch = (s1 - s0) / max(c1 - c0, 1.0)
+            return served, (f" (mean encoder batch {mean_batch:.1f}; the clients used "
+                            f"{100 * client_cpu:.0f}% of a core)")
 
-        def wrk(per_request: int) -> float:
-            out = subprocess.run(
-                ["bash", str(REPO / "bench" / "wrk_retrieve.sh"), base, "16", str(int(args.seconds)), str(per_request)],
-                capture_output=True, text=True, check=True,
-            ).stdout
-            line = next(ln for ln in out.splitlines() if ln.startswith("Requests/sec:"))
-            return float(line.split()[1]) * per_request
+        def wrk(per_request: int) -> tuple[float, str]:
+            return wrk_requests_per_s(base, args.seconds, per_request) * per_request, ""
 
         # the raw batched encoder, in this process, on the same cores while the server idles
         import torch
@@ -301,12 +277,7 @@ def main() -> int:
         before = raw_throughput(*setups[best], seconds=6.0)
         for r in range(1, args.rounds + 1):
             for key, n, load in loads:
-                result = load(n)
-                if isinstance(result, tuple):  # httpx: (objects/s, mean batch, the clients' CPU)
-                    served = result[0]
-                    note = f" (mean encoder batch {result[1]:.1f}; the clients used {100 * result[2]:.0f}% of a core)"
-                else:
-                    served, note = result, ""
+                served, note = load(n)
                 after = raw_throughput(*setups[best], seconds=6.0)
                 raw = (before + after) / 2
                 shares.setdefault(key, []).append(served / raw)

@@ -15,18 +15,27 @@ from pathlib import Path
 from typing import BinaryIO
 
 
-def try_lock(path: Path | str) -> BinaryIO | None:
-    """Returns ``path`` opened and exclusively locked (closing it releases the lock), or None
-    at once while someone else holds it. Creates the file and its folder when missing."""
+def _open_locked(path: Path | str, wait: bool) -> BinaryIO | None:
+    """Returns ``path`` opened and exclusively locked, waiting for the lock when ``wait``,
+    else None at once while someone else holds it. Creates the file and its folder."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fh = open(path, "a+b")
     try:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         fh.close()
         return None
+    except BaseException:
+        fh.close()
+        raise
     return fh
+
+
+def try_lock(path: Path | str) -> BinaryIO | None:
+    """Returns ``path`` opened and exclusively locked (closing it releases the lock), or None
+    at once while someone else holds it. Creates the file and its folder when missing."""
+    return _open_locked(path, wait=False)
 
 
 def is_locked(path: Path | str) -> bool:
@@ -46,13 +55,7 @@ def locked(path: Path | str, on_wait: Callable[[], None] | None = None) -> Itera
     if fh is None:
         if on_wait is not None:
             on_wait()
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fh = open(path, "a+b")
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        except BaseException:
-            fh.close()
-            raise
+        fh = _open_locked(path, wait=True)
     try:
         yield
     finally:

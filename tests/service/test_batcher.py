@@ -72,13 +72,14 @@ def test_one_worker_never_overlaps_and_batches_the_queue():
         assert emb.shape == (len(occ), 3) and np.all(emb == tag)  # each request got its own rows
 
 
-def test_a_failing_call_fails_its_batch_and_the_workers_go_on():
+@pytest.mark.parametrize("workers", [2, 0])  # 0: inline, in the event loop's thread
+def test_a_failing_call_fails_its_batch_and_the_workers_go_on(workers):
     def embed(encoder, occ, scale):
         if np.any(scale == 13):
             raise RuntimeError("encoder broke on this batch")
         return scale.copy()
 
-    batcher = MicroBatcher(embed, max_batch=1, max_wait_ms=0, workers=2)
+    batcher = MicroBatcher(embed, max_batch=1, max_wait_ms=0, workers=workers)
     out = _run(batcher, [_grids(1, v) for v in (12, 13, 14)])
     assert np.all(out[0] == 12) and np.all(out[2] == 14)
     assert isinstance(out[1], RuntimeError) and "broke" in str(out[1])
@@ -125,18 +126,6 @@ def test_inline_runs_in_the_loop_thread_and_batches_what_arrived_during_a_call()
     assert sizes == [1, sum(range(2, 8))] and batcher.calls == 2  # the six shared one call
     for tag, emb in zip(range(1, 8), out, strict=True):
         assert emb.shape == (tag, 3) and np.all(emb == tag)
-
-
-def test_inline_failing_call_fails_only_its_batch():
-    def embed(encoder, occ, scale):
-        if np.any(scale == 13):
-            raise RuntimeError("encoder broke on this batch")
-        return scale.copy()
-
-    batcher = MicroBatcher(embed, max_batch=1, max_wait_ms=0, workers=0)
-    out = _run(batcher, [_grids(1, v) for v in (12, 13, 14)])
-    assert np.all(out[0] == 12) and np.all(out[2] == 14)
-    assert isinstance(out[1], RuntimeError) and "broke" in str(out[1])
 
 
 @pytest.mark.parametrize("wait_ms, calls", [(0, 2), (300, 1)])
