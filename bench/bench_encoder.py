@@ -1,11 +1,18 @@
 """Encoder throughput (objects/s) at batch 1 and 64 on a fixed number of CPU threads.
 
 Usage: nice .venv/bin/python bench/bench_encoder.py [--threads 2] [--rounds 7]
+       nice .venv/bin/python bench/bench_encoder.py --serving [--threads 1] [--rounds 7]
 
 Prints, per architecture, the parameter count and the median (and best) objects/s of an
 eval-mode, no-grad forward pass on random 32^3 grids, including the bool -> float conversion
 that ``embed_numpy`` does. Architectures are timed interleaved, round by round, so a busy
 shared machine slows them alike and the ratio stays meaningful.
+
+``--serving`` times the shipped checkpoint's three forms through ``embed_numpy`` at batches
+1, 2, 4, 8, 16 and 64 instead: eager, frozen (``FrozenEncoder(optimize=False)``) and frozen
++ ``optimize_for_inference`` (what the service runs), interleaved the same way, and prints
+the median microseconds per object and the frozen / optimised ratio per batch. The service
+runs 1 torch thread per process (``--threads 1``).
 """
 
 from __future__ import annotations
@@ -29,8 +36,12 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--archs", nargs="+", default=["paper", "fast"])
+    parser.add_argument("--serving", action="store_true",
+                        help="time the shipped checkpoint eager / frozen / frozen + optimised per batch size")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.serving:
+        return serving(args.rounds)
     rng = np.random.default_rng(0)
     grids = rng.random((64, 32, 32, 32)) > 0.8
     scale = torch.from_numpy(rng.random((64, 3)).astype(np.float32))
@@ -70,6 +81,42 @@ def main() -> int:
         for batch in per_round:
             ratio = median[("fast", batch)] / median[("paper", batch)]
             print(f"fast / paper at batch {batch}: {ratio:.1f}x")
+    return 0
+
+
+def serving(rounds: int) -> int:
+    """The --serving comparison: median us per object of each serving form, per batch size."""
+    from model.checkpoint import load_checkpoint
+    from model.encoder import FrozenEncoder, embed_numpy
+    from service.defaults import resolve_checkpoint
+    from service.settings import Settings
+
+    eager = load_checkpoint(resolve_checkpoint(Settings())).encoder.eval()
+    forms = {"eager": eager, "frozen": FrozenEncoder(eager, optimize=False),
+             "frozen+optimised": FrozenEncoder(eager)}
+    rng = np.random.default_rng(0)
+    grids = rng.random((64, 32, 32, 32)) < 0.08  # ~ the occupancy of a CAD's surface grid
+    scale = np.full((64, 3), 3 ** -0.5, dtype=np.float32)
+    batches = (1, 2, 4, 8, 16, 64)
+    times: dict[tuple[str, int], list[float]] = {(f, b): [] for f in forms for b in batches}
+    for enc in forms.values():  # warm-up: oneDNN primitive creation, the graph's profiling runs
+        for batch in batches:
+            embed_numpy(enc, grids[:batch], scale[:batch], device="cpu")
+    for _ in range(rounds):
+        for batch in batches:
+            for name, enc in forms.items():
+                calls = max(1, 64 // batch)  # 64 objects per measurement
+                start = time.perf_counter()
+                for _ in range(calls):
+                    embed_numpy(enc, grids[:batch], scale[:batch], device="cpu")
+                times[(name, batch)].append((time.perf_counter() - start) / (calls * batch))
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, rounds {rounds}, "
+          f"shipped checkpoint ({eager.config.arch}); median us per object")
+    print(f"{'batch':>6}" + "".join(f"{name:>18}" for name in forms) + f"{'frozen / optimised':>20}")
+    for batch in batches:
+        us = {name: 1e6 * statistics.median(times[(name, batch)]) for name in forms}
+        print(f"{batch:>6}" + "".join(f"{us[name]:>18.0f}" for name in forms)
+              + f"{us['frozen'] / us['frozen+optimised']:>19.2f}x")
     return 0
 
 

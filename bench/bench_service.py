@@ -11,9 +11,10 @@ Prints:
 - /retrieve latency p50/p99 over real HTTP for one voxel object (bit-packed) and for one
   points + box object with 100k points (float32 base64 and JSON list);
 - throughput with 16 concurrent clients as a share of the raw batched encoder throughput
-  measured in the same run: embed_numpy at batch 64 in four set-ups (eager or frozen
-  encoder; one caller with 2 torch threads, or 2 callers with 1 thread each); the share is
-  taken of the best of the four, so no set-up flatters the service. The raw encoder runs
+  measured in the same run: embed_numpy at batch 64 in six set-ups (the eager encoder, the
+  service's frozen + optimised graph, or the frozen graph without optimize_for_inference;
+  one caller with 2 torch threads, or 2 callers with 1 thread each); the share is taken of
+  the best of the six, so no set-up flatters the service. The raw encoder runs
   in this process while the server idles. Then --rounds rounds (3) of every load, each load
   between two 6 s measurements of the best set-up and its share taken of their mean (the
   host's speed drifts within minutes on this shared machine); the median over the rounds is
@@ -225,7 +226,8 @@ def main() -> int:
 
         loaded = load_checkpoint(resolve_checkpoint(Settings(cache_dir=cache)))
         eager = loaded.encoder.eval()
-        frozen = FrozenEncoder(eager)
+        frozen = FrozenEncoder(eager)  # what the service runs (optimised for inference on CPU)
+        plain = FrozenEncoder(eager, optimize=False)
         occ = np.repeat(vox.occupancy[None], 64, axis=0)
         scale = np.repeat(vox.scale[None], 64, axis=0).astype(np.float32)
         # what the server was given: 0 workers run the encoder in each process's loop thread
@@ -255,7 +257,7 @@ def main() -> int:
             return done
 
         setups = {}
-        for name, encoder in (("eager", eager), ("frozen", frozen)):
+        for name, encoder in (("eager", eager), ("frozen", frozen), ("frozen, not optimised", plain)):
             for callers in sorted({1, cores}):
                 setups[f"{name}, {callers} caller(s) x {cores // callers} torch thread(s)"] = (encoder, callers)
         raws = {label: raw_throughput(*setup) for label, setup in setups.items()}

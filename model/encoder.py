@@ -221,7 +221,8 @@ class FrozenEncoder:
     """An eval-mode ``Encoder`` frozen into one TorchScript graph, for serving.
 
     ``torch.jit.trace`` + ``torch.jit.freeze`` (BatchNorm folded into the convolutions, the
-    weights constants). The point is the GIL: an eager forward returns to Python between its
+    weights constants), and on CPU ``torch.jit.optimize_for_inference`` (the convolutions
+    run as oneDNN ops at every batch size, batch 1 included). The point is the GIL: an eager forward returns to Python between its
     ~40 operators and must take the GIL back each time, so an encoder thread next to a busy
     event loop waits for the loop at every operator (8.6 ms -> 200 ms per batch of 8 when
     the loop holds the GIL; docs/benchmarks/service.md). A frozen forward is one call that
@@ -231,9 +232,11 @@ class FrozenEncoder:
 
     Args:
         encoder: the network; traced on its own device, in eval mode, without gradients.
+        optimize: on CPU, also run ``torch.jit.optimize_for_inference`` (default); False
+            keeps the plain frozen graph (for comparison: bench/bench_encoder.py --serving).
     """
 
-    def __init__(self, encoder: Encoder) -> None:
+    def __init__(self, encoder: Encoder, optimize: bool = True) -> None:
         if not isinstance(encoder, Encoder):
             raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
         if encoder.training:
@@ -247,7 +250,15 @@ class FrozenEncoder:
         )
         with torch.no_grad():
             traced = torch.jit.trace(_Unchecked(encoder).eval(), example, check_trace=False)
-            self._graph = torch.jit.freeze(traced)
+            graph = torch.jit.freeze(traced)
+            if optimize and self.device.type == "cpu" and torch.backends.mkldnn.is_available():
+                # the graph's convolutions as oneDNN ops on oneDNN tensors (weights converted
+                # once). Without it, PyTorch sends a 3x3x3 convolution of one small grid to its
+                # native im2col kernel rather than oneDNN, and a batch of 1 costs 3.3 ms
+                # against 1.0-1.1 ms per object at batch 8-64; with it 1.8 ms, and batches of
+                # 4-64 ~7% less (docs/benchmarks/model.md, bench/bench_encoder.py --serving)
+                graph = torch.jit.optimize_for_inference(graph)
+            self._graph = graph
             for _ in range(3):  # the profiling executor settles its graph in the first calls
                 self._graph(*example)
 

@@ -210,6 +210,24 @@ def test_frozen_encoder_embeds_like_the_eager_one_at_any_batch_size(source):
     assert frozen.config == enc.config and frozen.device.type == "cpu"
 
 
+@pytest.mark.skipif(not torch.backends.mkldnn.is_available(), reason="needs a torch build with oneDNN")
+def test_frozen_encoder_runs_its_convolutions_as_onednn_ops_on_cpu():
+    """optimize=True (the default) rewrites the graph's convolutions into oneDNN ops, which
+    batch 1 needs (PyTorch's own dispatch sends a small 3x3x3 convolution of one grid to its
+    slow native kernel); optimize=False keeps the plain frozen graph. Both embed alike."""
+    enc = _shipped_encoder()
+    optimised, plain = FrozenEncoder(enc), FrozenEncoder(enc, optimize=False)
+    assert "prim::mkldnn_convolution" in str(optimised._graph.graph)
+    assert "mkldnn" not in str(plain._graph.graph)
+    occ, scale = _blobs(5, seed=30), _scales(5, seed=31)
+    for batch in (1, 2, 5):
+        np.testing.assert_allclose(
+            embed_numpy(optimised, occ, scale, batch_size=batch, device="cpu"),
+            embed_numpy(plain, occ, scale, batch_size=batch, device="cpu"),
+            atol=2e-5,
+        )
+
+
 def test_frozen_encoder_needs_eval_mode_and_runs_where_it_was_frozen():
     enc = Encoder(EncoderConfig("fast"))
     with pytest.raises(ValueError, match="eval mode"):
