@@ -117,6 +117,20 @@ def serving(rounds: int) -> int:
         us = {name: 1e6 * statistics.median(times[(name, batch)]) for name in forms}
         print(f"{batch:>6}" + "".join(f"{us[name]:>18.0f}" for name in forms)
               + f"{us['frozen'] / us['frozen+optimised']:>19.2f}x")
+    # embed_numpy's input conversion: the bool grids read as uint8 (the same bytes)
+    conversions = {"bool": lambda g: torch.from_numpy(g).to(torch.float32),
+                   "uint8": lambda g: torch.from_numpy(g.view(np.uint8)).to(torch.float32)}
+    for batch in (8, 64):
+        us = {}
+        for name, convert in conversions.items():
+            ts = []
+            for _ in range(max(20, 16 * rounds)):
+                start = time.perf_counter()
+                convert(grids[:batch])
+                ts.append(time.perf_counter() - start)
+            us[name] = 1e6 * statistics.median(ts)
+        print(f"input conversion of {batch} grids to float32: from bool {us['bool']:.0f} us, "
+              f"from uint8 {us['uint8']:.0f} us ({us['bool'] / us['uint8']:.1f}x)")
     return 0
 
 

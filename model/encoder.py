@@ -337,8 +337,10 @@ def embed_numpy(
         with torch.inference_mode():
             for start in range(0, n, batch_size):
                 stop = min(start + batch_size, n)
-                # (b, 1, R, R, R) from a bool array and finite scales, both checked above
-                occ = torch.from_numpy(occupancy[start:stop]).to(target, torch.float32).unsqueeze(1)
+                # (b, 1, R, R, R) from a bool array and finite scales, both checked above; read
+                # as uint8 (the same 0/1 bytes): torch converts uint8 -> float32 ~5x faster than
+                # bool -> float32 (bench/bench_encoder.py --serving prints both)
+                occ = torch.from_numpy(occupancy[start:stop].view(np.uint8)).to(target, torch.float32).unsqueeze(1)
                 sc = torch.from_numpy(scale[start:stop]).to(target, torch.float32)
                 out[start:stop] = encoder._embed(occ, sc).float().cpu().numpy()
     finally:

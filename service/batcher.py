@@ -35,6 +35,7 @@ no new request before the next call, and that call takes them all.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -79,7 +80,7 @@ def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale
     emb = embed_fn(encoder, occ, scale)
     if pin_threads is not None and any(i.search is not None for i in items):
         pin_threads("search")
-    bounds = np.cumsum([0] + [len(i.occupancy) for i in items])
+    bounds = list(itertools.accumulate((len(i.occupancy) for i in items), initial=0))
     out: list = [emb[bounds[j]:bounds[j + 1]] for j in range(len(items))]
     groups: dict[tuple[int, int], list[int]] = {}
     for j, item in enumerate(items):

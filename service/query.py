@@ -208,6 +208,13 @@ def search_filters(body: RetrieveRequest, index, version: str) -> tuple[np.ndarr
     return allowed, excluded
 
 
+def stacked(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays)``; one array (a request of one object) as a view, without np.stack's
+    per-call cost (1.8-2.8 us each by timeit's best; a one-object request made three, 1.4% of a
+    server process's samples under load, docs/benchmarks/service.md)."""
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
+
+
 def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np.ndarray) -> list[list[dict]]:
     """Returns per query its matches {cad_id, synset, category, score, rank, transform}.
 
@@ -219,7 +226,7 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
     """
     rows = np.asarray(rows)
     safe = np.where(rows >= 0, rows, 0)  # -1 only at the tail: placed, then dropped below
-    boxes = np.stack([q.box_matrix for q in queries])  # (Q, 4, 4)
+    boxes = stacked([q.box_matrix for q in queries])  # (Q, 4, 4)
     transforms = batch_placements(index.centers[safe], index.extents[safe], boxes).tolist()  # (Q, k, 4, 4)
     records = index.records
     out = []

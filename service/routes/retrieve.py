@@ -32,7 +32,7 @@ from service.errors import (
     internal_error_response,
     service_error_response,
 )
-from service.query import query_grid, ranked_matches, search_filters
+from service.query import query_grid, ranked_matches, search_filters, stacked
 from service.routes.deps import current_serving
 from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
 from service.settings import Settings
@@ -109,8 +109,8 @@ async def answer(app, raw: bytes) -> bytes:
     # cropping 100k points costs milliseconds: keep it off the event loop when points come
     has_points = any(not hasattr(o, "voxels") for o in body.objects)
     queries = await asyncio.to_thread(grids) if has_points else grids()
-    occ = np.stack([q.occupancy for q in queries])  # (Q, R, R, R)
-    scale = np.stack([q.scale for q in queries]).astype(np.float32)  # (Q, 3)
+    occ = stacked([q.occupancy for q in queries])  # (Q, R, R, R)
+    scale = stacked([q.scale for q in queries]).astype(np.float32)  # (Q, 3)
     # embedded and searched with the other requests of its micro-batch
     search = Search(serving.index, body.top_k, allowed, excluded)
     _, scores, rows = await app.state.batcher.embed(serving.encoder, occ, scale, search)
