@@ -170,27 +170,6 @@ class RetrieveRequest(_Strict):
     )
 
 
-# ------------------------------------------------------------------ fast parsing of valid requests
-# A callable discriminator hands pydantic-core's JSON validator the member's whole input as
-# Python objects before it validates: for 100k points sent as a JSON list, the object and
-# points discriminators turn 300k floats into Python twice (RetrieveRequest.model_validate_json
-# 191-205 ms; without them 119-123 ms: bench/bench_request_parse.py). The twins below take the
-# members left to right instead, for the happy path only. Each member requires its own key and
-# forbids the others', so at most one member accepts an input and the result is the one the
-# tagged models give; a request they reject is validated again by RetrieveRequest, whose
-# errors (the tag chosen by key, then the member's fields) are the API's.
-class _ListFirstPointsObject(PointsObject):
-    points: Annotated[list[Vec3] | Base64Points, Field(union_mode="left_to_right")]
-
-
-class ValidRequestFastPath(RetrieveRequest):
-    """RetrieveRequest for parsing valid bodies fast (see above); never for errors or schemas."""
-
-    objects: list[
-        Annotated[VoxelObject | _ListFirstPointsObject, Field(union_mode="left_to_right")]
-    ] = Field(min_length=1, max_length=HARD_MAX_OBJECTS)
-
-
 # ------------------------------------------------------------------ response
 class Match(BaseModel):
     cad_id: str = Field(description="'<synset>/<model_id>'")

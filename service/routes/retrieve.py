@@ -34,7 +34,7 @@ from service.errors import (
 )
 from service.query import query_grid, ranked_matches, search_filters, stacked
 from service.routes.deps import current_serving
-from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse, ValidRequestFastPath
+from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
 from service.settings import Settings
 
 log = logging.getLogger("cadret.service")
@@ -58,20 +58,13 @@ def _check_limits(body: RetrieveRequest, settings: Settings) -> None:
 def parse_request(raw: bytes) -> RetrieveRequest:
     """Returns the validated request of a raw body (read as JSON, whatever its content-type).
 
-    pydantic-core parses and validates in one pass, first with ``ValidRequestFastPath`` (the
-    same request without callable discriminators: what it accepts, RetrieveRequest accepts
-    alike), then, for a body it rejects, with RetrieveRequest, whose errors are the API's.
-    JSON that pydantic rejects goes through Python's json module once more: what that parses
-    (NaN literals, say) is validated as FastAPI would, and what it cannot parse is a
-    MalformedJsonError naming the character.
+    pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
+    module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
+    what it cannot parse is a MalformedJsonError naming the character.
 
     Raises:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
     """
-    try:
-        return ValidRequestFastPath.model_validate_json(raw)
-    except ValidationError:
-        pass
     try:
         return RetrieveRequest.model_validate_json(raw)
     except ValidationError as exc:
