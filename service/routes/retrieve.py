@@ -14,6 +14,7 @@ limited as every route is, and its errors are the same JSON errors (service/erro
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 
@@ -55,8 +56,17 @@ def _check_limits(body: RetrieveRequest, settings: Settings) -> None:
         )
 
 
+# bodies from this size on are parsed with the cyclic garbage collector paused (parse_request)
+PAUSE_GC_FROM_BYTES = 1 << 20
+
+
 def parse_request(raw: bytes) -> RetrieveRequest:
     """Returns the validated request of a raw body (read as JSON, whatever its content-type).
+
+    A body of PAUSE_GC_FROM_BYTES or more (points sent as a JSON list: 100k points are ~3 MB)
+    is parsed with the cyclic collector paused. Its parse allocates a few Python objects per
+    point, none of them in a cycle, and the collector would otherwise run hundreds of times
+    during it (docs/benchmarks/service.md). The pause is process-wide, for the parse only.
 
     pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
     module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
@@ -65,6 +75,16 @@ def parse_request(raw: bytes) -> RetrieveRequest:
     Raises:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
     """
+    if len(raw) < PAUSE_GC_FROM_BYTES or not gc.isenabled():
+        return _parse(raw)
+    gc.disable()
+    try:
+        return _parse(raw)
+    finally:
+        gc.enable()
+
+
+def _parse(raw: bytes) -> RetrieveRequest:
     try:
         return RetrieveRequest.model_validate_json(raw)
     except ValidationError as exc:
