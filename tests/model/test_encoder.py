@@ -228,6 +228,33 @@ def test_frozen_encoder_runs_its_convolutions_as_onednn_ops_on_cpu():
         )
 
 
+def test_frozen_encoder_embeds_alike_from_concurrent_threads():
+    """The service may call one FrozenEncoder from several encoder threads at once
+    (CADRET_ENCODER_WORKERS > 1); the optimised graph's shared oneDNN weights must give each
+    caller its own answer."""
+    import threading
+
+    frozen = FrozenEncoder(_shipped_encoder())
+    inputs = [(_blobs(b, seed=40 + i), _scales(b, seed=50 + i)) for i, b in enumerate((1, 3, 8, 5))]
+    expected = [embed_numpy(frozen, occ, sc, batch_size=len(occ), device="cpu") for occ, sc in inputs]
+    failures: list[str] = []
+
+    def run(i: int) -> None:
+        occ, sc = inputs[i]
+        for _ in range(15):
+            got = embed_numpy(frozen, occ, sc, batch_size=len(occ), device="cpu")
+            if not np.allclose(got, expected[i], atol=1e-5):
+                failures.append(f"thread {i}: max diff {np.abs(got - expected[i]).max()}")
+                return
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(inputs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not failures, failures
+
+
 def test_frozen_encoder_needs_eval_mode_and_runs_where_it_was_frozen():
     enc = Encoder(EncoderConfig("fast"))
     with pytest.raises(ValueError, match="eval mode"):
