@@ -45,14 +45,9 @@ def main() -> int:
     collections = {}
     for name, threshold in ways.items():  # one parse each, counting the collector's runs
         retrieve.PAUSE_GC_FROM_BYTES = threshold
-        runs = [0]
-        counter = lambda phase, info: runs.__setitem__(0, runs[0] + (phase == "start"))  # noqa: E731
-        gc.callbacks.append(counter)
-        try:
-            retrieve.parse_request(raw)
-        finally:
-            gc.callbacks.remove(counter)
-        collections[name] = runs[0]
+        before = sum(g["collections"] for g in gc.get_stats())
+        retrieve.parse_request(raw)
+        collections[name] = sum(g["collections"] for g in gc.get_stats()) - before
     times: dict[str, list[float]] = {name: [] for name in ways}
     for _ in range(args.rounds):
         for name, threshold in ways.items():

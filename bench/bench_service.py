@@ -61,6 +61,16 @@ def start_server(env: dict, port: int, log: Path) -> tuple[subprocess.Popen, flo
     return proc, time.perf_counter() - t0
 
 
+JSON_HEADERS = {"content-type": "application/json"}
+
+
+def encoded(body: dict) -> bytes:
+    """Returns the JSON bytes of a request body, encoded once before it is timed: a client sends
+    bytes it holds, and encoding per request would charge the in-box clients' json.dumps to
+    the service (100k points as a list: ~130 ms here)."""
+    return json.dumps(body).encode()
+
+
 def percentiles(xs: list[float]) -> tuple[float, float]:
     a = np.asarray(xs) * 1000.0
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
@@ -152,14 +162,11 @@ def main() -> int:
                     raise RuntimeError(r.text)
 
             def timed(body, n):
-                # encoded once, as a client holding its bytes sends them: json.dumps of 100k
-                # points as a list costs the client ~130 ms here, which is not the service's latency
-                payload = json.dumps(body).encode()
-                headers = {"content-type": "application/json"}
+                payload = encoded(body)
                 out = []
                 for _ in range(n):
                     t = time.perf_counter()
-                    r = http.post("/retrieve", content=payload, headers=headers)
+                    r = http.post("/retrieve", content=payload, headers=JSON_HEADERS)
                     out.append(time.perf_counter() - t)
                     if r.status_code != 200:
                         raise RuntimeError(r.text)
@@ -176,11 +183,7 @@ def main() -> int:
         # throughput: 16 concurrent clients, N voxel objects per request
         def throughput(per_request: int) -> tuple[float, str]:
             """Returns (objects/s of 16 httpx clients, a note: mean batch and the clients' CPU)."""
-            body = dict(voxel_body, objects=voxel_body["objects"] * per_request)
-            # encoded once: a client sends bytes; re-encoding the JSON per request would
-            # charge the in-box clients' json.dumps to the service
-            payload = json.dumps(body).encode()
-            headers = {"content-type": "application/json"}
+            payload = encoded(dict(voxel_body, objects=voxel_body["objects"] * per_request))
             done = [0]
             lock = threading.Lock()
             stop = threading.Event()
@@ -188,7 +191,7 @@ def main() -> int:
             def client_loop():
                 with httpx.Client(base_url=base, timeout=60) as c:
                     while not stop.is_set():
-                        if c.post("/retrieve", content=payload, headers=headers).status_code == 200:
+                        if c.post("/retrieve", content=payload, headers=JSON_HEADERS).status_code == 200:
                             with lock:
                                 done[0] += per_request
 

@@ -222,10 +222,10 @@ class FrozenEncoder:
 
     ``torch.jit.trace`` + ``torch.jit.freeze`` (BatchNorm folded into the convolutions, the
     weights constants), and on CPU ``torch.jit.optimize_for_inference`` (the convolutions
-    run as oneDNN ops at every batch size, batch 1 included). The point is the GIL: an eager forward returns to Python between its
-    ~40 operators and must take the GIL back each time, so an encoder thread next to a busy
-    event loop waits for the loop at every operator (8.6 ms -> 200 ms per batch of 8 when
-    the loop holds the GIL; docs/benchmarks/service.md). A frozen forward is one call that
+    run as oneDNN ops at every batch size, batch 1 included). The point is the GIL: an eager
+    forward returns to Python between its ~40 operators and must take the GIL back each
+    time, so an encoder thread next to a busy event loop waits for the loop at every operator
+    (8.6 ms -> 200 ms per batch of 8 when the loop holds the GIL; docs/benchmarks/service.md). A frozen forward is one call that
     runs the whole graph in C++. Embeddings equal the eager ones to float32 rounding
     (tests/model/test_encoder.py). The graph shares the tensors that were not folded (the
     head) with ``encoder``: freeze a network that is done training, and do not change it.
@@ -254,9 +254,9 @@ class FrozenEncoder:
             if optimize and self.device.type == "cpu" and torch.backends.mkldnn.is_available():
                 # the graph's convolutions as oneDNN ops on oneDNN tensors (weights converted
                 # once). Without it, PyTorch sends a 3x3x3 convolution of one small grid to its
-                # native im2col kernel rather than oneDNN, and a batch of 1 costs 3.3 ms
-                # against 1.0-1.1 ms per object at batch 8-64; with it 1.8 ms, and batches of
-                # 4-64 ~7% less (docs/benchmarks/model.md, bench/bench_encoder.py --serving)
+                # native im2col kernel rather than oneDNN, and a batch of 1 costs 3.3-3.9 ms
+                # against 1.0-1.1 ms per object at batch 8-64; with it 1.9-2.2 ms, and batches
+                # of 4-16 3-9% less (docs/benchmarks/model.md, bench/bench_encoder.py --serving)
                 graph = torch.jit.optimize_for_inference(graph)
             self._graph = graph
             for _ in range(3):  # the profiling executor settles its graph in the first calls
