@@ -24,24 +24,26 @@ def placement(cad_center: Any, cad_extents: Any, scan_box: OrientedBox) -> np.nd
 def placements(cad_centers: np.ndarray, cad_extents: np.ndarray, scan_box: OrientedBox) -> np.ndarray:
     """Returns the (K, 4, 4) transforms of K CADs (centres and extents (K, 3), extents > 0,
     not checked here) into one scan box: ``placement`` for many matches at once."""
-    centers = np.asarray(cad_centers, dtype=np.float64).reshape(1, -1, 3)
-    extents = np.asarray(cad_extents, dtype=np.float64).reshape(1, -1, 3)
-    return batch_placements(centers, extents, scan_box.matrix()[None])[0]
+    return scan_box.matrix() @ unit_box_matrices(cad_centers, cad_extents)
 
 
-def batch_placements(cad_centers: np.ndarray, cad_extents: np.ndarray, box_matrices: np.ndarray) -> np.ndarray:
-    """Returns the (Q, K, 4, 4) transforms of K CADs per scan box into Q scan boxes.
+def unit_box_matrices(cad_centers: np.ndarray, cad_extents: np.ndarray) -> np.ndarray:
+    """Returns the (..., 4, 4) float64 affine maps of each CAD box onto the unit box
+    (``diag(1 / extents) @ translate(-center)``) of centres and extents (..., 3), extents > 0,
+    not checked here.
 
-    Args:
-        cad_centers, cad_extents: (Q, K, 3) CAD boxes (extents > 0, not checked here).
-        box_matrices: (Q, 4, 4) ``OrientedBox.matrix()`` of each scan box.
+    A placement is a scan box's matrix times this: ``box.matrix() @ unit_box_matrices(c, e)``.
+    An index holds these per CAD (``CadIndex.unit_boxes``), so placing the matches of a query
+    is one fancy index and one matrix product (service/query.py).
     """
-    q, k = cad_centers.shape[:2]
-    out = np.zeros((q, k, 4, 4))
-    out[:, :, :3, :3] = box_matrices[:, None, :3, :3] / cad_extents[:, :, None, :]  # box R S diag(1 / e)
-    out[:, :, :3, 3] = box_matrices[:, None, :3, 3] - np.einsum(
-        "qij,qkj->qki", box_matrices[:, :3, :3], cad_centers / cad_extents)
-    out[:, :, 3, 3] = 1.0
+    centers = np.asarray(cad_centers, dtype=np.float64)
+    extents = np.asarray(cad_extents, dtype=np.float64)
+    out = np.zeros((*centers.shape[:-1], 4, 4))
+    inv = 1.0 / extents
+    idx = np.arange(3)
+    out[..., idx, idx] = inv
+    out[..., :3, 3] = -centers * inv
+    out[..., 3, 3] = 1.0
     return out
 
 

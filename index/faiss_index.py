@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import faiss
 import numpy as np
 
+from geometry.placement import unit_box_matrices
+
 INDEX_TYPES: tuple[str, ...] = ("flat", "hnsw", "ivf")
 
 # below this share of kept rows a filtered query is answered by exact brute force
@@ -158,6 +160,8 @@ class CadIndex:
         # (N, 3) float64 each: the CADs' normalised-mesh boxes, row-aligned (for placements)
         self.centers = np.array([r.center for r in self.records], dtype=np.float64).reshape(-1, 3)
         self.extents = np.array([r.extents for r in self.records], dtype=np.float64).reshape(-1, 3)
+        # (N, 4, 4): each CAD box onto the unit box; a match's placement is box matrix @ this
+        self.unit_boxes = unit_box_matrices(self.centers, self.extents)
         self.index_type = index_type
         if faiss_index is None:
             faiss_index = _make_faiss(self.embeddings, index_type, hnsw_m, ivf_nlist)

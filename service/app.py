@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import inspect
 import logging
 import os
 import threading
@@ -198,6 +199,14 @@ class ServiceApp(FastAPI):
         return self.openapi_schema
 
 
+def _telemetry_option(settings: Settings) -> dict:
+    """Returns FastAPI's ``telemetry`` argument: its native OpenTelemetry instrumentation off
+    unless ``CADRET_OTEL`` (FastAPI releases without it take no argument)."""
+    if settings.otel or "telemetry" not in inspect.signature(FastAPI.__init__).parameters:
+        return {}
+    return {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
+
+
 def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = None) -> ServiceApp:
     """Returns the service app for ``settings`` (default: read from the environment).
 
@@ -251,6 +260,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
         version="0.1.0",
         description=API_DESCRIPTION,
         lifespan=lifespan,
+        **_telemetry_option(settings),
     )
     app.state.settings = settings
     app.state.metrics = metrics

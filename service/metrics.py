@@ -62,6 +62,20 @@ class ServiceMetrics:
         )
         self.index_swaps = Counter("cadret_index_swaps", "index versions swapped in", registry=r)
         self.rebuilds = Counter("cadret_rebuild_jobs", "finished rebuild jobs", ["status"], registry=r)
+        # (method, route, status) -> its (requests, latency) series: ``labels()`` looks each up
+        # under a lock and converts the values, twice per request otherwise
+        self._request_series: dict[tuple[str, str, int], tuple] = {}
+
+    def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:
+        """Counts one HTTP request and its latency under its method, route template and status."""
+        key = (method, route, status)
+        series = self._request_series.get(key)
+        if series is None:
+            labels = (method, route, str(status))
+            series = self._request_series.setdefault(
+                key, (self.requests.labels(*labels), self.latency.labels(*labels)))
+        series[0].inc()
+        series[1].observe(seconds)
 
     def set_index(self, version: str, size: int, index_type: str, trained: bool) -> None:
         """Publishes the live index."""
@@ -119,9 +133,8 @@ class MetricsMiddleware:
             route = scope.get("route")
             # the template (/cads/{synset}/{model_id}), never the raw path: bounded label values
             path = getattr(route, "path", None) or "unmatched"
-            labels = (scope.get("method", ""), path, str(status["code"]))
-            self.metrics.requests.labels(*labels).inc()
-            self.metrics.latency.labels(*labels).observe(time.perf_counter() - start)
+            self.metrics.observe_request(scope.get("method", ""), path, status["code"],
+                                         time.perf_counter() - start)
 
 
 class BodyLimitMiddleware:

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry import GridSpec, OrientedBox, scale_vector, voxelize_crop
-from geometry.placement import batch_placements
 from readers.shapenet import resolve_category
 from service.errors import InvalidInputError, LimitExceededError
 from service.schemas import (
@@ -137,7 +136,11 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
         return QueryGrid(occupancy=occ, scale=scale, box_matrix=box.matrix())
     # the grid's own frame: centred, unit diagonal (extents = scale), no rotation; the matrix
     # OrientedBox(0, scale, I).matrix() would give, without validating an identity rotation
-    return QueryGrid(occupancy=occ, scale=scale, box_matrix=np.diag([*scale.astype(np.float64), 1.0]))
+    # (filled flat: a quarter of np.diag's cost)
+    frame = np.zeros(16)
+    frame[0:15:5] = scale
+    frame[15] = 1.0
+    return QueryGrid(occupancy=occ, scale=scale, box_matrix=frame.reshape(4, 4))
 
 
 def decode_points(obj: PointsObject, max_points: int, field: str) -> np.ndarray:
@@ -220,14 +223,15 @@ def ranked_matches(index, queries: list[QueryGrid], scores: np.ndarray, rows: np
 
     Args:
         index: the searched CadIndex (its ``records`` give ids and categories, its
-            ``centers`` / ``extents`` the CAD boxes).
+            ``unit_boxes`` the CAD boxes, as placements need them).
         queries: the Q query grids (their boxes place the CADs).
         scores: (Q, k) cosine scores; rows: (Q, k) index rows, -1 where filters left fewer than k.
     """
     rows = np.asarray(rows)
-    safe = np.where(rows >= 0, rows, 0)  # -1 only at the tail: placed, then dropped below
     boxes = stacked([q.box_matrix for q in queries])  # (Q, 4, 4)
-    transforms = batch_placements(index.centers[safe], index.extents[safe], boxes).tolist()  # (Q, k, 4, 4)
+    # (Q, k, 4, 4) placements. Row -1 (filters left fewer than k) picks the last CAD's matrix:
+    # placed, then dropped below
+    transforms = np.matmul(boxes[:, None], index.unit_boxes[rows]).tolist()
     records = index.records
     out = []
     for r_row, s_row, t_row in zip(rows.tolist(), scores.tolist(), transforms, strict=True):

@@ -112,6 +112,13 @@ class Settings(BaseSettings):
         "/metrics counts every request by route and status, and the line costs ~60-80 us of "
         "CPU per request (5% of the one-object throughput, docs/benchmarks/service.md)",
     )
+    otel: bool = Field(
+        False,
+        description="FastAPI's native OpenTelemetry instrumentation (traces, metrics and logs to "
+        "the globally configured OpenTelemetry providers); off by default: /metrics serves "
+        "Prometheus, and with it on FastAPI looks for configured providers on every request "
+        "(~3 us of CPU each, more under load; docs/benchmarks/service.md)",
+    )
     serve_session: str | None = Field(
         None,
         description="set by `cadret serve` for its processes: processes of one session share the "

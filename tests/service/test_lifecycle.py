@@ -6,6 +6,7 @@ import os
 import threading
 
 import numpy as np
+import pytest
 
 
 def _files(root):
@@ -201,3 +202,34 @@ def test_served_app_freezes_its_startup_objects(make_settings):
             assert client.get("/health/ready").status_code == 200
     finally:
         gc.unfreeze()
+
+
+def test_request_metrics_count_every_request_of_each_series():
+    """ServiceMetrics keeps each (method, route, status) series once: repeated requests add up
+    in the counter and the latency histogram, and each status is its own series."""
+    from service.metrics import ServiceMetrics
+
+    metrics = ServiceMetrics()
+    for seconds in (0.001, 0.003, 0.3):
+        metrics.observe_request("POST", "/retrieve", 200, seconds)
+    metrics.observe_request("POST", "/retrieve", 422, 0.001)
+    text = metrics.render()[0].decode()
+    assert 'cadret_http_requests_total{method="POST",route="/retrieve",status="200"} 3.0' in text
+    assert 'cadret_http_requests_total{method="POST",route="/retrieve",status="422"} 1.0' in text
+    assert 'cadret_http_request_duration_seconds_count{method="POST",route="/retrieve",status="200"} 3.0' in text
+    assert 'cadret_http_request_duration_seconds_bucket{le="0.002",method="POST",route="/retrieve",status="200"} 1.0' in text
+    total = next(float(ln.rsplit(" ", 1)[1]) for ln in text.splitlines()
+                 if ln.startswith('cadret_http_request_duration_seconds_sum{method="POST",route="/retrieve",status="200"}'))
+    assert total == pytest.approx(0.304)
+
+
+def test_fastapi_opentelemetry_is_off_unless_asked(make_settings):
+    """FastAPI's native OpenTelemetry instrumentation is off by default (CADRET_OTEL=false):
+    the app is built with it disabled, and CADRET_OTEL=true leaves FastAPI's defaults."""
+    from service.app import _telemetry_option, create_app
+
+    assert _telemetry_option(make_settings()) == {"telemetry": {"tracing": False, "metrics": False, "logs": False}}
+    assert _telemetry_option(make_settings(otel=True)) == {}
+    for otel in (False, True):
+        app = create_app(make_settings(otel=otel))  # FastAPI takes the option
+        assert app._telemetry["tracing"] is otel  # (FastAPI's own default is on)
