@@ -83,7 +83,10 @@ def server_config(log_level: str, access_log: bool):
     """Returns the uvicorn configuration of a server process (the app built from CADRET_*)."""
     import uvicorn
 
-    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log)
+    from service.http_protocol import coalescing_protocol
+
+    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log,
+                          http=coalescing_protocol())
 
 
 def _serve_one(host: str, port: int, log_level: str, access_log: bool, parent: int, started) -> None:  # pragma: no cover - child
