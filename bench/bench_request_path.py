@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python bench/bench_request_path.py [--work /tmp/bsvc] [--rounds 3] [--seconds 8]
 
-Starts the service app under uvicorn (one process, inline encoder, the service's HTTP protocol) with the batcher's
+Starts the service app under uvicorn (one process, inline encoder) with the batcher's
 ``embed`` answering every request with the result of its first real call, so what is left
 is HTTP, parsing, validation, reading the grid, the matches and the answer. Runs wrk
 (bench/wrk_retrieve.sh, 16 connections, one voxel object per request) against it in rounds,
@@ -39,7 +39,6 @@ def serve(work: Path, port: int, entry: str) -> None:
 
     from service.app import create_app
     from service.batcher import MicroBatcher
-    from service.http_protocol import coalescing_protocol
     from service.routes import retrieve
     from service.settings import Settings
 
@@ -60,7 +59,7 @@ def serve(work: Path, port: int, entry: str) -> None:
     settings = Settings(cad_root=work / "db-3049", cache_dir=work / "cache", torch_threads=1,
                         faiss_threads=1, encoder_workers=0, log_level="warning")
     uvicorn.run(create_app(settings, freeze_gc=True), host="127.0.0.1", port=port,
-                log_level="warning", access_log=False, http=coalescing_protocol())
+                log_level="warning", access_log=False)
 
 
 def measure(work: Path, entry: str, seconds: float) -> float:

@@ -70,10 +70,9 @@ def _serve(args: argparse.Namespace) -> int:
         import uvicorn
 
         from service.app import create_app
-        from service.http_protocol import coalescing_protocol
 
         uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1,
-                    access_log=settings.access_log, http=coalescing_protocol())
+                    access_log=settings.access_log)
         return 0
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():

@@ -83,10 +83,7 @@ def server_config(log_level: str, access_log: bool):
     """Returns the uvicorn configuration of a server process (the app built from CADRET_*)."""
     import uvicorn
 
-    from service.http_protocol import coalescing_protocol
-
-    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log,
-                          http=coalescing_protocol())
+    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log)
 
 
 def _serve_one(host: str, port: int, log_level: str, access_log: bool, parent: int, started) -> None:  # pragma: no cover - child
