@@ -24,7 +24,9 @@ def placement(cad_center: Any, cad_extents: Any, scan_box: OrientedBox) -> np.nd
 def placements(cad_centers: np.ndarray, cad_extents: np.ndarray, scan_box: OrientedBox) -> np.ndarray:
     """Returns the (K, 4, 4) transforms of K CADs (centres and extents (K, 3), extents > 0,
     not checked here) into one scan box: ``placement`` for many matches at once."""
-    return scan_box.matrix() @ unit_box_matrices(cad_centers, cad_extents)
+    centers = np.asarray(cad_centers, dtype=np.float64).reshape(-1, 3)
+    extents = np.asarray(cad_extents, dtype=np.float64).reshape(-1, 3)
+    return scan_box.matrix() @ unit_box_matrices(centers, extents)
 
 
 def unit_box_matrices(cad_centers: np.ndarray, cad_extents: np.ndarray) -> np.ndarray:

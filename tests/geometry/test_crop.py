@@ -119,6 +119,25 @@ def test_placements_of_many_cads_put_each_cad_box_onto_the_scan_box():
         np.testing.assert_allclose(m[3], [0, 0, 0, 1])
 
 
+def test_unit_box_matrices_map_each_cad_box_onto_the_unit_box_for_any_leading_shape():
+    from geometry.placement import unit_box_matrices
+
+    rng = np.random.default_rng(5)
+    centers, extents = rng.normal(size=(2, 3, 3)), rng.uniform(0.2, 2.0, (2, 3, 3))
+    ms = unit_box_matrices(centers, extents)
+    assert ms.shape == (2, 3, 4, 4)
+    signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=float) - 0.5
+    for q in range(2):
+        for k in range(3):
+            corners = centers[q, k] + signs * extents[q, k]
+            np.testing.assert_allclose(apply_transform(ms[q, k], corners), signs, atol=1e-12)
+            np.testing.assert_allclose(ms[q, k, 3], [0, 0, 0, 1])
+    # a placement is the scan box's matrix times it
+    scan_box = OrientedBox.from_yaw([1.0, -2.0, 0.3], [0.5, 0.8, 1.2], -0.7, up="z")
+    np.testing.assert_allclose(placement(centers[1, 2], extents[1, 2], scan_box),
+                               scan_box.matrix() @ ms[1, 2], atol=1e-12)
+
+
 def test_voxelize_crop_equals_crop_then_voxelize_with_nan_rows():
     from geometry import voxelize_points
 
