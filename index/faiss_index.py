@@ -157,11 +157,12 @@ class CadIndex:
                 raise ValueError(f"`records` holds cad_id {record.cad_id!r} twice")
             self._row_of[record.cad_id] = row
         self._synsets = np.array([r.synset for r in self.records], dtype=object)
-        # (N, 3) float64 each: the CADs' normalised-mesh boxes, row-aligned (for placements)
-        self.centers = np.array([r.center for r in self.records], dtype=np.float64).reshape(-1, 3)
-        self.extents = np.array([r.extents for r in self.records], dtype=np.float64).reshape(-1, 3)
-        # (N, 4, 4): each CAD box onto the unit box; a match's placement is box matrix @ this
-        self.unit_boxes = unit_box_matrices(self.centers, self.extents)
+        # (N, 4, 4): each CAD's normalised-mesh box onto the unit box, row-aligned; a match's
+        # placement is its query's box matrix @ this
+        self.unit_boxes = unit_box_matrices(
+            np.array([r.center for r in self.records], dtype=np.float64).reshape(-1, 3),
+            np.array([r.extents for r in self.records], dtype=np.float64).reshape(-1, 3),
+        )
         self.index_type = index_type
         if faiss_index is None:
             faiss_index = _make_faiss(self.embeddings, index_type, hnsw_m, ivf_nlist)
