@@ -24,17 +24,20 @@ def wait_ready(proc: subprocess.Popen, port: int, what: str, timeout: float | No
     ``what``) when the process exits first or ``timeout`` seconds pass."""
     url = f"http://127.0.0.1:{port}/health/ready"
     deadline = None if timeout is None else time.monotonic() + timeout
-    while True:
-        if proc.poll() is not None:
-            raise RuntimeError(f"{what} exited ({proc.returncode})")
-        try:
-            if httpx.get(url, timeout=1.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        if deadline is not None and time.monotonic() > deadline:
-            raise RuntimeError(f"{what} not ready after {timeout:.0f} s")
-        time.sleep(0.02)
+    # one client for all polls: each `httpx.get` builds a client and its TLS context, 53 ms of
+    # CPU here, which at 50 polls a second took most of a core from the starting server
+    with httpx.Client(timeout=1.0) as client:
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"{what} exited ({proc.returncode})")
+            try:
+                if client.get(url).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            if deadline is not None and time.monotonic() > deadline:
+                raise RuntimeError(f"{what} not ready after {timeout:.0f} s")
+            time.sleep(0.02)
 
 
 def stop_server(proc: subprocess.Popen) -> None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from geometry.box import OrientedBox
 from geometry.grid import DEFAULT_GRID, GridSpec, VoxelGrid, scale_vector
@@ -201,5 +200,9 @@ def voxelize_mesh(
         coords = np.clip(coords, spec.padding, np.nextafter(np.float32(spec.resolution - spec.padding), 0))
     occ = occupancy_from_continuous(coords, spec.resolution, spec)
     if solid:
+        # imported here: scipy.ndimage takes ~0.4 s to import, and a service process that
+        # loads its index from disk voxelises no mesh (warm start, docs/benchmarks/service.md)
+        from scipy import ndimage
+
         occ = ndimage.binary_fill_holes(occ)
     return VoxelGrid(occ, scale_vector(box.extents), box.extents)

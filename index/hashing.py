@@ -12,7 +12,7 @@ from cadret.digest import sha256_bytes, sha256_file  # noqa: F401  (index.hashin
 
 
 class FileHasher:
-    """Content hashes keyed by absolute path, reused while (size, mtime_ns, inode) is unchanged.
+    """Content hashes keyed by absolute path (not resolved), reused while (size, mtime_ns, inode) is unchanged.
 
     The memo is a JSON file (``memo_path``); like git's index, a file whose stat is unchanged
     is assumed unchanged. ``memo_path=None`` hashes every file every time.
@@ -34,14 +34,17 @@ class FileHasher:
 
     def hash(self, path: Path | str) -> str:
         """Returns the sha256 of ``path``'s content."""
-        key = str(Path(path).resolve())
-        st = os.stat(key)
+        # the memo key is the absolute path as spelled (no syscall; `Path.resolve` took 0.46 s for
+        # 3,049 meshes, most of a warm start's catalog check); the file itself is what is
+        # stat'ed and read, and the stamp (with the inode) decides whether a memo entry is its
+        key = os.path.abspath(path)
+        st = os.stat(path)
         stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
         with self._lock:
             hit = self._memo.get(key)
         if hit is not None and hit[:3] == stamp:
             return str(hit[3])
-        digest = sha256_file(key)
+        digest = sha256_file(path)
         with self._lock:
             self._memo[key] = [*stamp, digest]
             self._dirty = True

@@ -4,8 +4,10 @@ Every setting has a default that works out of the box: the embedded default data
 (``CAD_ROOT`` unset: the synthetic 3,049-model database generated into ``CACHE_DIR`` on first
 start) and the shipped checkpoint ``checkpoints/default`` (when it is absent, a seeded,
 freshly initialised encoder is written into the cache and the service says it is untrained).
-Settings reach the routes through the ``SettingsDep`` dependency, never an import-time
-singleton, so tests build apps with their own settings.
+Settings reach the routes through the ``SettingsDep`` dependency (service/routes/deps.py), never
+an import-time singleton, so tests build apps with their own settings. This module does not
+import FastAPI: the supervisor of `cadret serve` reads its settings before it starts the server
+processes, and FastAPI's import (~0.5 s) would delay each start by that much.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from fastapi import Depends, Request
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
@@ -167,12 +168,3 @@ class Settings(BaseSettings):
     def default_db_dir(self) -> Path:
         """Returns the folder of the embedded default database."""
         return self.cache_dir / f"default-db-{self.default_db_count}-seed{self.default_db_seed}"
-
-
-async def get_settings(request: Request) -> Settings:
-    """Returns the settings of the app serving ``request`` (FastAPI dependency; async, so it
-    runs on the event loop instead of a thread-pool hop per request)."""
-    return request.app.state.settings
-
-
-SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -1,4 +1,4 @@
-"""Dependencies shared by the routes: the live snapshot, the batcher, the rebuild manager."""
+"""Dependencies shared by the routes: the settings, the live snapshot, the rebuild manager."""
 
 from __future__ import annotations
 
@@ -8,8 +8,17 @@ from fastapi import Depends, Header, Request
 
 from service.errors import NotReadyError
 from service.rebuild import check_admin
-from service.settings import SettingsDep
+from service.settings import Settings
 from service.state import ServingIndex
+
+
+async def get_settings(request: Request) -> Settings:
+    """Returns the settings of the app serving ``request`` (async, so it runs on the event loop
+    instead of a thread-pool hop per request)."""
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
 def current_serving(app) -> ServingIndex:

@@ -8,9 +8,8 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
 from service.rebuild import allowed_path
-from service.routes.deps import AdminDep, ServingDep
+from service.routes.deps import AdminDep, ServingDep, SettingsDep
 from service.schemas import ErrorResponse, IndexInfo, JobInfo, RebuildRequest
-from service.settings import SettingsDep
 
 router = APIRouter(tags=["index"])
 

@@ -68,3 +68,29 @@ def test_v1_layout_and_taxonomy(tmp_path, realdata):
 def test_missing_root(tmp_path):
     with pytest.raises(FileNotFoundError):
         read_catalog(tmp_path / "absent")
+
+
+def test_catalog_layouts_without_realdata(tmp_path):
+    """v2 before v1 in one folder, linked model and synset folders followed, stray files and
+    mesh-less folders ignored; entries sorted by cad_id, mesh paths under the given root."""
+    def mesh(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("v 0 0 0\n")
+
+    mesh(tmp_path / "03001627" / "b" / "model.obj")
+    mesh(tmp_path / "03001627" / "a" / "models" / "model_normalized.obj")
+    mesh(tmp_path / "03001627" / "a" / "model.obj")  # both layouts: v2 wins
+    (tmp_path / "03001627" / "empty").mkdir()
+    (tmp_path / "03001627" / "notes.txt").write_text("a stray file")
+    (tmp_path / "12345678").write_text("a file named like a synset")
+    (tmp_path / "elsewhere" / "c").mkdir(parents=True)
+    mesh(tmp_path / "elsewhere" / "c" / "model.obj")
+    (tmp_path / "03001627" / "c").symlink_to(tmp_path / "elsewhere" / "c")
+    mesh(tmp_path / "outside" / "04379243" / "t" / "model.obj")
+    (tmp_path / "04379243").symlink_to(tmp_path / "outside" / "04379243")
+    entries = read_catalog(tmp_path)
+    assert [e.cad_id for e in entries] == ["03001627/a", "03001627/b", "03001627/c", "04379243/t"]
+    assert entries[0].mesh_path == tmp_path / "03001627" / "a" / "models" / "model_normalized.obj"
+    assert entries[2].mesh_path == tmp_path / "03001627" / "c" / "model.obj"
+    assert [e.category for e in entries] == ["chair", "chair", "chair", "table"]
+    assert all(e.mesh_path.is_file() for e in entries)

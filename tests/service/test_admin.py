@@ -86,15 +86,16 @@ def live_server(make_settings, cad_db_b):
     thread.start()
     base = f"http://127.0.0.1:{port}"
     deadline = time.time() + 60
-    while time.time() < deadline:
-        try:
-            if httpx.get(base + "/health/ready", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.05)
-    else:
-        raise AssertionError("uvicorn did not become ready")
+    with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+        while time.time() < deadline:
+            try:
+                if http.get(base + "/health/ready").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.05)
+        else:
+            raise AssertionError("uvicorn did not become ready")
     yield base
     server.should_exit = True
     thread.join(10)

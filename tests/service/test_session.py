@@ -186,12 +186,16 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
     proc = subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--processes", "2", "--port", str(port)],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
+    # one client, no keep-alive: each request opens its own connection (so the kernel picks the
+    # process), without the ~50 ms of CPU a bare `httpx.get` spends building a client and its
+    # TLS context, which would be taken from the starting servers
+    http = httpx.Client(timeout=30, limits=httpx.Limits(max_keepalive_connections=0))
     try:
         def ready_pids():
             pids = set()
             for _ in range(40):  # a new connection each time: the kernel picks the process
                 try:
-                    r = httpx.get(base + "/health/ready", timeout=2)
+                    r = http.get(base + "/health/ready", timeout=2)
                 except httpx.HTTPError:
                     return None
                 if r.status_code != 200:
@@ -205,29 +209,29 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
         cad = db_ids[3]
         body = {"objects": [_object(helpers, cad_db, cad)], "top_k": 3}
         for _ in range(20):
-            answer = httpx.post(base + "/retrieve", json=body, timeout=30)
+            answer = http.post(base + "/retrieve", json=body, timeout=30)
             assert answer.status_code == 200
             assert answer.json()["results"][0]["matches"][0]["cad_id"] == cad
-        text = httpx.get(base + "/metrics").text
+        text = http.get(base + "/metrics").text
         served = sum(float(ln.split()[-1]) for ln in text.splitlines()
                      if ln.startswith("cadret_http_requests_total{") and 'route="/retrieve"' in ln)
         assert served == 20  # counted in two processes, added up by whichever answered
         before = _index_info(text)
         assert set(before) == {str(p) for p in pids} and len(set(before.values())) == 1
 
-        job = httpx.post(base + "/index/rebuild", json={"cad_root": str(cad_db_b)}, headers=_auth())
+        job = http.post(base + "/index/rebuild", json={"cad_root": str(cad_db_b)}, headers=_auth())
         assert job.status_code == 202
         job_id = job.json()["id"]
 
         def finished():
-            j = httpx.get(f"{base}/index/jobs/{job_id}", headers=_auth()).json()  # any process
+            j = http.get(f"{base}/index/jobs/{job_id}", headers=_auth()).json()  # any process
             return j if j["status"] in ("succeeded", "failed") else None
 
         done = _wait(finished, 120, "the rebuild")
         assert done["status"] == "succeeded", done
-        _wait(lambda: set(_index_info(httpx.get(base + "/metrics").text).values()) == {done["version"]},
+        _wait(lambda: set(_index_info(http.get(base + "/metrics").text).values()) == {done["version"]},
               30, "both processes on the new version")
-        assert set(_index_info(httpx.get(base + "/metrics").text)) == {str(p) for p in pids}
+        assert set(_index_info(http.get(base + "/metrics").text)) == {str(p) for p in pids}
 
         # a server process that dies is started again, and serves the rebuilt index
         killed = sorted(pids)[0]
@@ -235,7 +239,7 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
 
         def replaced():
             try:
-                info = _index_info(httpx.get(base + "/metrics", timeout=5).text)
+                info = _index_info(http.get(base + "/metrics", timeout=5).text)
             except httpx.HTTPError:  # a connection queued on the killed process's socket
                 return None
             return info if len(info) == 2 and str(killed) not in info else None
@@ -244,6 +248,7 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
         assert set(info.values()) == {done["version"]}  # adopted the session's CURRENT, not db-a
         assert proc.poll() is None  # the supervisor is still up
     finally:
+        http.close()
         proc.terminate()
         try:
             proc.wait(30)
