@@ -20,8 +20,11 @@ PODMAN="${PODMAN:-podman}"
 # python3-venv: the build stage makes a venv; libgomp1/libstdc++6: torch and faiss load them
 PACKAGES="python3,python3-venv,ca-certificates,libgomp1,libstdc++6"
 
-for tool in debootstrap $PODMAN; do
-    command -v "$tool" >/dev/null || { echo "build_base_image: '$tool' not found" >&2; exit 1; }
+# PODMAN may carry options (container_check.sh passes its runtime and cgroup manager): the
+# program is its first word
+read -r -a podman_cmd <<< "$PODMAN"
+for tool in debootstrap "${podman_cmd[0]}"; do
+    command -v -- "$tool" >/dev/null || { echo "build_base_image: '$tool' not found" >&2; exit 1; }
 done
 
 own_work=0
