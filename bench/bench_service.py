@@ -196,10 +196,13 @@ def main() -> int:
                                 done[0] += per_request
 
             def batch_stats() -> tuple[float, float]:
-                lines = httpx.get(base + "/metrics").text.splitlines()
+                lines = stats_http.get("/metrics").text.splitlines()
                 get = lambda name: float(next(ln for ln in lines if ln.startswith(name)).split()[-1])  # noqa: E731
                 return get("cadret_encoder_batch_size_count"), get("cadret_encoder_batch_size_sum")
 
+            # made before the window: a bare httpx.get builds a client and its TLS context
+            # (53 ms of CPU) inside it
+            stats_http = httpx.Client(base_url=base, timeout=60)
             workers = [threading.Thread(target=client_loop) for _ in range(16)]
             for w in workers:
                 w.start()
@@ -216,6 +219,7 @@ def main() -> int:
             stop.set()
             for w in workers:
                 w.join(60)
+            stats_http.close()
             mean_batch = (s1 - s0) / max(c1 - c0, 1.0)
             return served, (f" (mean encoder batch {mean_batch:.1f}; the clients used "
                             f"{100 * client_cpu:.0f}% of a core)")
