@@ -11,20 +11,10 @@ import argparse
 import importlib
 import sys
 
-# verb modules, in the order `cadret --help` lists them
-COMMAND_MODULES: tuple[str, ...] = (
-    "geometry.commands",   # cadret voxelize
-    "synth.commands",      # cadret synth cads | scans | preview
-    "model.commands",      # cadret proxy | train
-    "evaluation.commands", # cadret evaluate
-    "index.commands",      # cadret index build
-    "service.commands",    # cadret serve | retrieve
-)
-
-
-# the module registering each verb: a command line naming a verb imports only that module
-# (`cadret serve` starts its server processes ~0.15 s sooner without numpy and the other
-# packages' __init__); tests/test_cli.py checks this table against what the modules register
+# the module registering each verb, in the order `cadret --help` lists them. A command line
+# naming a verb imports only its module (`cadret serve` starts its server processes ~0.15 s
+# sooner without numpy and the other packages' __init__); tests/test_cli.py checks this table
+# against what the modules register
 VERB_MODULES: dict[str, str] = {
     "voxelize": "geometry.commands",
     "synth": "synth.commands",
@@ -36,6 +26,8 @@ VERB_MODULES: dict[str, str] = {
     "serve": "service.commands",
     "retrieve": "service.commands",
 }
+# every verb module, once, in that order (the full parser: `cadret --help`, an unknown verb)
+COMMAND_MODULES: tuple[str, ...] = tuple(dict.fromkeys(VERB_MODULES.values()))
 
 
 def build_parser(verb: str | None = None) -> argparse.ArgumentParser:

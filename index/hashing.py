@@ -12,7 +12,8 @@ from cadret.digest import sha256_bytes, sha256_file  # noqa: F401  (index.hashin
 
 
 class FileHasher:
-    """Content hashes keyed by absolute path (not resolved), reused while (size, mtime_ns, inode) is unchanged.
+    """Content hashes keyed by absolute path (as spelled, not resolved), reused while
+    (size, mtime_ns, inode) is unchanged.
 
     The memo is a JSON file (``memo_path``); like git's index, a file whose stat is unchanged
     is assumed unchanged. ``memo_path=None`` hashes every file every time.
