@@ -136,6 +136,27 @@ def save_checkpoint(
     return chash
 
 
+TRAINING_STATE_FILE = "training_state.pt"
+
+
+def save_training_state(directory: str | os.PathLike[str], state: dict[str, Any]) -> None:
+    """Writes the state ``model.train.train`` resumes from (weights, optimiser, RNGs, batch
+    position, memory bank, curves) into a checkpoint directory, atomically."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    write_bytes_atomic(Path(directory) / TRAINING_STATE_FILE, buffer.getvalue(), permissions=SHARED)
+
+
+def load_training_state(directory: str | os.PathLike[str]) -> dict[str, Any]:
+    """Returns the training state saved in a checkpoint directory (``save_training_state``)."""
+    path = Path(directory) / TRAINING_STATE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{directory} holds no {TRAINING_STATE_FILE}: nothing to resume "
+                                "(it is written after every validation and at the end of training)")
+    # weights_only=False: the state holds numpy RNG state dicts and arrays written by this module
+    return torch.load(io.BytesIO(_read(path)), map_location="cpu", weights_only=False)
+
+
 def _read(path: Path) -> bytes:
     try:
         return path.read_bytes()

@@ -36,7 +36,10 @@ def register(subparsers) -> None:
                               description="Weakly-supervised training (METHOD.md 5.1); writes a "
                               "checkpoint folder with config, weights, record.json and curves.png.")
     _add_data_args(t)
-    t.add_argument("--out", required=True, type=Path, help="checkpoint folder")
+    t.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: the --resume folder)")
+    t.add_argument("--resume", type=Path, default=None,
+                   help="continue the run saved in this checkpoint folder exactly (its training_state.pt); "
+                   "give the same data and training options, only --epochs/--max-steps/--val-every/--threads/--device may change")
     t.add_argument("--proxy-cache", type=Path, default=None, help="proxy cache (default <scans>/proxy)")
     t.add_argument("--arch", choices=("fast", "paper"), default="fast", help="encoder architecture")
     t.add_argument("--epochs", type=int, default=10)
@@ -55,7 +58,10 @@ def register(subparsers) -> None:
     t.add_argument("--thin", type=float, default=0.0,
                    help="drop each occupied voxel of a training scan with a probability up to this (0: off)")
     t.add_argument("--objective", default="topk",
-                   help="topk (default), topk1, topk-geometric, topk-perceptual, triplet, mse")
+                   help="topk (default), topk1, topk-geometric, topk-perceptual, triplet, mse, listwise")
+    t.add_argument("--bank-every", type=int, default=0,
+                   help="whole-database targets through a memory bank of CAD embeddings refreshed every N steps (0: in-batch, the paper)")
+    t.add_argument("--bank-samples", type=int, default=100, help="perturbed top-k samples over the bank")
     t.set_defaults(func=run_train)
 
 
@@ -133,7 +139,7 @@ def run_train(args) -> int:
     """Trains on the train split (proxy supervision), validates on val, writes the checkpoint."""
     import time
 
-    from model.checkpoint import save_checkpoint
+    from model.checkpoint import load_training_state, save_checkpoint, save_training_state
     from model.data import load_cad_database, read_training_scans, read_validation
     from model.encoder import EncoderConfig
     from model.plotting import plot_curves
@@ -147,7 +153,11 @@ def run_train(args) -> int:
         lr=args.lr, epochs=args.epochs, max_shift=args.max_shift, seed=args.seed,
         device=args.device, val_every=args.val_every, objective=args.objective, threads=args.threads,
         neighbours=args.neighbours, max_steps=args.max_steps, thin=args.thin,
+        bank_every=args.bank_every, bank_samples=args.bank_samples,
     )
+    if args.out is None and args.resume is None:
+        raise SystemExit("cadret train: give --out (or --resume DIR to continue a run in DIR)")
+    resume = load_training_state(args.resume) if args.resume is not None else None
     proxy_config = _proxy_config(args)
     database = load_cad_database(args.cads, args.voxel_cache, progress=True)
     scans = read_training_scans(args.scans, "train")
@@ -158,13 +168,14 @@ def run_train(args) -> int:
     validation = None
     if (args.scans / "evaluation.json").is_file() and (args.scans / "crops" / "val.npz").is_file():
         validation = read_validation(args.scans, database, "val")
-    out = Path(args.out)
+    out = Path(args.out if args.out is not None else args.resume)
 
     def checkpoint(encoder, metrics) -> None:  # a usable checkpoint after every validation
         save_checkpoint(out, encoder, {"partial": True, "val": metrics})
 
     result = train(scans, database, proxy, config, EncoderConfig(args.arch), validation=validation,
-                   on_validation=checkpoint)
+                   on_validation=checkpoint, resume=resume,
+                   on_state=lambda state: save_training_state(out, state))
     record = dict(result.record)
     scans_manifest = _read_scans_manifest(args.scans)
     record.update(
@@ -179,6 +190,7 @@ def run_train(args) -> int:
                  "top5": result.history["top5"]},
     )
     save_checkpoint(out, result.encoder, record)
+    save_training_state(out, result.state)  # after: saving a checkpoint replaces its folder
     plot_curves(result.history, out / "curves.png")
     final = record.get("final_val", {})
     base = record.get("baselines", {})

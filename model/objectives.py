@@ -11,6 +11,8 @@ picks each scan's positive CAD (its proxy top-1 over the whole database) with th
   CADs as negatives (the paper's "triplet loss" ablation).
 - ``EmbeddingMSEObjective``: regress the in-batch cosine matrix onto P (the "embedding MSE"
   ablation).
+- ``ListwiseObjective``: cross-entropy of softmax(S / t) against softmax(P / t_P) over all the
+  CADs the batch compares with (a distillation arm for issue #19, not the paper's loss).
 """
 
 from __future__ import annotations
@@ -131,7 +133,32 @@ class EmbeddingMSEObjective:
         return {"name": "embedding_mse", "source": self.source}
 
 
-OBJECTIVES = ("topk", "topk1", "topk-geometric", "topk-perceptual", "triplet", "mse")
+@dataclass(frozen=True)
+class ListwiseObjective:
+    """Listwise distillation: each scan's softmax over the CADs of S / temperature is pulled onto
+    that of P / target_temperature (the proxy's top-1 and top-5 differ by ~0.02, hence 0.02)."""
+
+    temperature: float = 0.05
+    target_temperature: float = 0.02
+    source: str = "combined"
+
+    def __post_init__(self) -> None:
+        _check_source(self.source)
+        for name in ("temperature", "target_temperature"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"`{name}` must be > 0, got {getattr(self, name)!r}")
+
+    def loss(self, scan_emb: torch.Tensor, cad_emb: torch.Tensor, batch: Batch) -> torch.Tensor:
+        log_q = torch.log_softmax(scan_emb @ cad_emb.T / self.temperature, dim=1)  # (B, M)
+        target = torch.softmax(batch.proxy.detach() / self.target_temperature, dim=1)
+        return -(target * log_q).sum(dim=1).mean()
+
+    def describe(self) -> dict:
+        return {"name": "listwise", "temperature": self.temperature,
+                "target_temperature": self.target_temperature, "source": self.source}
+
+
+OBJECTIVES = ("topk", "topk1", "topk-geometric", "topk-perceptual", "triplet", "mse", "listwise")
 
 
 def make_objective(name: str, k: int = 5, sigma: float = 0.05, num_samples: int = 1000) -> Objective:
@@ -150,4 +177,6 @@ def make_objective(name: str, k: int = 5, sigma: float = 0.05, num_samples: int 
         return TripletObjective()
     if name == "mse":
         return EmbeddingMSEObjective()
+    if name == "listwise":
+        return ListwiseObjective()
     raise ValueError(f"`objective` must be one of {OBJECTIVES}, got {name!r}")

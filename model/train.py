@@ -24,7 +24,7 @@ import torch
 
 from model.data import CadDatabase, TrainingScans, ValidationSet
 from model.encoder import Encoder, EncoderConfig, embed_numpy
-from model.objectives import Batch, Objective, make_objective
+from model.objectives import Batch, ListwiseObjective, Objective, TopKObjective, make_objective
 from model.proxy.similarity import SOURCES
 from model.ranking import random_baseline, retrieval_accuracy
 
@@ -50,6 +50,12 @@ class TrainConfig:
         max_steps: stop after this many optimiser steps (None: ``epochs`` full passes).
         thin: drop each occupied voxel of a training scan with a per-scan probability drawn in
             [0, thin] (``random_thinning``); 0: off.
+        bank_every: > 0: whole-database targets (issue #19 hypothesis 2): each scan is scored
+            against all C CADs, the batch's CADs live (with gradient) and the others from a
+            memory bank of their embeddings, refreshed (eval mode) every this many steps; the
+            target is the scan's whole P row. 0: in-batch targets (the paper).
+        bank_samples: perturbed top-k samples per scan over the bank (the (B, n, C) noise is
+            what costs: 100 keeps it at ~40 MB for B = 64).
     """
 
     batch_size: int = 64
@@ -67,10 +73,12 @@ class TrainConfig:
     neighbours: int = 0
     max_steps: int | None = None
     thin: float = 0.0
+    bank_every: int = 0
+    bank_samples: int = 100
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
-                          ("max_shift", 0), ("val_every", 1)):
+                          ("max_shift", 0), ("val_every", 1), ("bank_every", 0), ("bank_samples", 2)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
@@ -97,6 +105,11 @@ class TrainResult:
     encoder: Encoder
     history: dict[str, list]
     record: dict = field(default_factory=dict)
+    state: dict = field(default_factory=dict)
+
+
+# settings a resumed run may change: how long it runs and where, not what it learns
+RESUMABLE_CHANGES = ("epochs", "max_steps", "val_every", "threads", "device")
 
 
 def shift_grids(grids: torch.Tensor, shift: tuple[int, int, int]) -> torch.Tensor:
@@ -158,13 +171,13 @@ def _check_training_scans(scans: object) -> TrainingScans:
 
 
 def _batch(scans: TrainingScans, database: CadDatabase, similarity: np.ndarray, positives: np.ndarray,
-           rows: np.ndarray, device: torch.device, gen: torch.Generator,
+           rows: np.ndarray, device: torch.device, gen: torch.Generator, dedupe: bool = False,
            ) -> tuple[torch.Tensor, torch.Tensor, Batch]:
     """Returns one batch of scans ``rows``: (B + M, R, R, R) float grids and (B + M, 3) scales
     (the scans, then the M CADs they bring: ``positives`` (N,) their proxy top-1, or (N, m)
     their top-m, deduplicated in order) and the ``Batch`` with the (B, M) in-batch P."""
     cads = positives[rows]  # (B,) or (B, m)
-    if cads.ndim == 2:
+    if cads.ndim == 2 or dedupe:
         flat = cads.reshape(-1)
         _, first = np.unique(flat, return_index=True)
         cads = flat[np.sort(first)]  # (M,), each CAD once, in the order the scans bring them
@@ -175,18 +188,54 @@ def _batch(scans: TrainingScans, database: CadDatabase, similarity: np.ndarray, 
     return x, torch.from_numpy(scale).to(device), Batch(torch.from_numpy(cads), p, gen)
 
 
+def _against_bank(cad_emb: torch.Tensor, batch: Batch, bank: torch.Tensor,
+                  proxy_rows: torch.Tensor) -> tuple[torch.Tensor, Batch]:
+    """Returns the (C, E) CAD embeddings a scan is scored against (the bank, with the batch's
+    M distinct CADs live so their gradient flows) and the batch over all C CADs (P rows (B, C)).
+    The bank takes the batch's fresh embeddings."""
+    rows = batch.cad_rows.to(bank.device)
+    cads = bank.index_put((rows,), cad_emb)  # out of place: autograd reaches cad_emb
+    bank[rows] = cad_emb.detach()
+    every = torch.arange(bank.shape[0])
+    return cads, Batch(every, proxy_rows, batch.generator)
+
+
 def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: Objective,
-                grids: torch.Tensor, scale: torch.Tensor, batch: Batch, step: int) -> float:
-    """Runs one optimiser step on a batch (scans and CADs in one siamese forward pass); returns the loss."""
+                grids: torch.Tensor, scale: torch.Tensor, batch: Batch, step: int,
+                bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None) -> float:
+    """Runs one optimiser step on a batch (scans and CADs in one siamese forward pass); returns
+    the loss. With a ``bank``, the scans are scored against every CAD (``_against_bank``)."""
     emb = encoder(grids, scale)  # (B + M, E)
     b = batch.proxy.shape[0]
-    loss = objective.loss(emb[:b], emb[b:], batch)
+    scan_emb, cad_emb = emb[:b], emb[b:]
+    if bank is not None:
+        cad_emb, batch = _against_bank(cad_emb, batch, bank, proxy_rows)
+    loss = objective.loss(scan_emb, cad_emb, batch)
     if not torch.isfinite(loss):
         raise FloatingPointError(f"training loss became {loss.item()} at step {step}")
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     return float(loss.item())
+
+
+def _positives(similarity: np.ndarray, neighbours: int) -> np.ndarray:
+    """Returns each scan's proxy top-1 CAD (N,), or its top-m (N, m) best first, over the database."""
+    if neighbours <= 0:
+        return similarity.argmax(axis=1)
+    m = neighbours
+    part = np.argpartition(-similarity, m - 1, axis=1)[:, :m]
+    return np.take_along_axis(part, np.argsort(-np.take_along_axis(similarity, part, 1), axis=1,
+                                                kind="stable"), 1)
+
+
+def _check_resume(config: TrainConfig, state: dict) -> None:
+    saved = state["train_config"]
+    now = dataclasses.asdict(config)
+    changed = sorted(k for k in now if k not in RESUMABLE_CHANGES and saved.get(k) != now[k])
+    if changed:
+        raise ValueError("a resumed run must train as the saved one did; changed: "
+                         + ", ".join(f"{k} ({saved.get(k)!r} -> {now[k]!r})" for k in changed))
 
 
 def train(
@@ -199,6 +248,8 @@ def train(
     validation: ValidationSet | None = None,
     progress: bool = True,
     on_validation: Callable[[Encoder, dict], None] | None = None,
+    resume: dict | None = None,
+    on_state: Callable[[dict], None] | None = None,
 ) -> TrainResult:
     """Trains an encoder on weak supervision and returns it with its curves and record.
 
@@ -213,11 +264,20 @@ def train(
         validation: crops with ground truth for periodic Top-1 / Top-5 (never for batches).
         progress: show a tqdm bar with the running loss.
         on_validation: called with (encoder, metrics) after each validation (checkpointing).
+        resume: a state from ``TrainResult.state`` / ``on_state``: training continues exactly
+            where it stopped (same weights, optimiser, RNGs, batch order, bank); ``config`` may
+            differ from the saved one only in ``RESUMABLE_CHANGES``.
+        on_state: called with the resumable state after each validation (after ``on_validation``).
     """
     scans = _check_training_scans(scans)
     if not isinstance(database, CadDatabase):
         raise TypeError(f"`database` must be model.data.CadDatabase, got {type(database).__name__}")
     objective = objective or make_objective(config.objective, config.k, config.sigma, config.num_samples)
+    if config.bank_every:
+        if not isinstance(objective, TopKObjective | ListwiseObjective):
+            raise ValueError("`bank_every` needs the top-k or the listwise objective")
+        if isinstance(objective, TopKObjective):
+            objective = dataclasses.replace(objective, num_samples=config.bank_samples)
     if objective.source not in SOURCES or objective.source not in proxy:
         raise ValueError(f"`proxy` lacks the objective's source {objective.source!r}; has {sorted(proxy)}")
     similarity = np.asarray(proxy[objective.source], dtype=np.float32)  # (N, C) P of the objective's source
@@ -225,6 +285,10 @@ def train(
         raise ValueError(f"proxy matrix has shape {similarity.shape}, expected {(len(scans), len(database))}")
     if len(scans) < config.batch_size:
         raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
+    if config.neighbours > 0 and config.objective not in ("topk", "listwise"):
+        raise ValueError("`neighbours` needs the top-k or the listwise objective")
+    if resume is not None:
+        _check_resume(config, resume)
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     device = config.resolve_device()
@@ -233,22 +297,13 @@ def train(
     optimizer = torch.optim.Adam(encoder.parameters(), lr=config.lr)
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator(device=device).manual_seed(config.seed)
-    if config.neighbours > 0:
-        if config.objective != "topk":
-            raise ValueError("`neighbours` needs the top-k objective")
-        m = config.neighbours
-        part = np.argpartition(-similarity, m - 1, axis=1)[:, :m]
-        # (N, m) each scan's proxy top-m CADs over the whole database, best first
-        positives = np.take_along_axis(part, np.argsort(-np.take_along_axis(similarity, part, 1), axis=1,
-                                                        kind="stable"), 1)
-    else:
-        positives = similarity.argmax(axis=1)  # (N,) proxy top-1 CAD of every scan, whole database
+    positives = _positives(similarity, config.neighbours)
 
     history: dict[str, list] = {"step": [], "loss": [], "val_epoch": [], "top1": [], "top5": []}
     record: dict = {"train_config": dataclasses.asdict(config), "objective": objective.describe(),
                     "encoder_config": encoder.config.to_dict(), "train_scans": len(scans),
                     "database_cads": len(database), "device": str(device)}
-    if validation is not None:
+    if validation is not None and resume is None:
         record["baselines"] = {
             "random": random_baseline(validation.gt, len(database)),
             "untrained": validate(encoder, validation, database, device),
@@ -259,27 +314,64 @@ def train(
     total = steps_per_epoch * config.epochs
     if config.max_steps is not None:
         total = min(total, config.max_steps)
+    step, start_epoch, start_batch, resume_order, bank, seconds_before = 0, 1, 0, None, None, 0.0
+    if resume is not None:
+        encoder.load_state_dict(resume["encoder"])
+        optimizer.load_state_dict(resume["optimizer"])
+        rng.bit_generator.state = resume["rng"]
+        gen.set_state(resume["generator"])
+        torch.set_rng_state(resume["torch_rng"])
+        step, start_epoch, start_batch = resume["step"], resume["epoch"], resume["next_batch"]
+        resume_order = resume["order"]
+        bank = None if resume["bank"] is None else resume["bank"].to(device)
+        history = {k: list(v) for k, v in resume["history"].items()}
+        record.update({k: v for k, v in resume["record"].items() if k in ("baselines", "val_queries")})
+        seconds_before = resume["train_seconds"]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, desc="train", unit="step")
+        bar = tqdm(total=total, initial=min(step, total), desc="train", unit="step")
     start_time = time.perf_counter()
-    step = 0
-    for epoch in range(1, config.epochs + 1):
-        order = rng.permutation(len(scans))
+    position = (start_epoch, start_batch, resume_order)
+
+    def state() -> dict:
+        epoch, next_batch, order = position
+        return {"train_config": dataclasses.asdict(config), "step": step, "epoch": epoch,
+                "next_batch": next_batch, "order": order, "rng": rng.bit_generator.state,
+                "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                "encoder": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()},
+                "optimizer": optimizer.state_dict(),
+                "bank": None if bank is None else bank.detach().cpu().clone(),
+                "history": {k: list(v) for k, v in history.items()},
+                "record": {k: record[k] for k in ("baselines", "val_queries") if k in record},
+                "train_seconds": seconds_before + time.perf_counter() - start_time}
+
+    for epoch in range(start_epoch, config.epochs + 1):
+        if step >= total:
+            break
+        if resume_order is not None:
+            order, first, resume_order = resume_order, start_batch, None
+        else:
+            order, first = rng.permutation(len(scans)), 0
         encoder.train()
-        for b in range(steps_per_epoch):
+        for b in range(first, steps_per_epoch):
             if step >= total:
                 break
+            if config.bank_every and (bank is None or step % config.bank_every == 0):
+                bank = torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128,
+                                                    device)).to(device)
             rows = order[b * config.batch_size : (b + 1) * config.batch_size]  # (B,)
-            grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen)
+            grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
+                                         dedupe=bool(config.bank_every))
             grids = random_shift(grids, rng, config.max_shift)
             if config.thin:  # the scans only: the CADs are what a query is compared with
-                b = batch.proxy.shape[0]
-                grids = torch.cat([random_thinning(grids[:b], rng, config.thin), grids[b:]])
-            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step)
+                n_scans = batch.proxy.shape[0]
+                grids = torch.cat([random_thinning(grids[:n_scans], rng, config.thin), grids[n_scans:]])
+            proxy_rows = torch.from_numpy(similarity[rows]).to(device) if bank is not None else None
+            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows)
             step += 1
+            position = (epoch, b + 1, order) if b + 1 < steps_per_epoch else (epoch + 1, 0, None)
             history["step"].append(step)
             history["loss"].append(loss)
             if bar is not None:
@@ -295,18 +387,21 @@ def train(
                 bar.write(f"epoch {epoch}: val top1 {metrics['top1']:.3f} top5 {metrics['top5']:.3f}")
             if on_validation is not None:
                 on_validation(encoder, metrics)
+            if on_state is not None:
+                on_state(state())
         if last:
             break
     if bar is not None:
         bar.close()
     encoder.eval()
+    final_state = state()
     record.update(
         epochs=config.epochs,
         steps=step,
-        train_seconds=round(time.perf_counter() - start_time, 1),
+        train_seconds=round(final_state["train_seconds"], 1),
         first_loss=history["loss"][0] if history["loss"] else None,
         final_loss=float(np.mean(history["loss"][-steps_per_epoch:])) if history["loss"] else None,
     )
     if history["top1"]:
         record["final_val"] = {"top1": history["top1"][-1], "top5": history["top5"][-1]}
-    return TrainResult(encoder=encoder, history=history, record=record)
+    return TrainResult(encoder=encoder, history=history, record=record, state=final_state)

@@ -254,6 +254,15 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
     assert rec["data"]["scans_seed"] == 0 and rec["database_cads"] == len(db)
     assert {"random", "untrained"} <= set(rec["baselines"]) and "top1" in rec["final_val"]
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the folder holds the run's state: --resume with more epochs continues it, and the
+    # continued record counts the steps of both parts
+    assert (out / "training_state.pt").is_file()
+    rc = main(["train", "--cads", str(root / "cads"), "--scans", str(root / "scans"),
+               "--voxel-cache", str(root / "vox"), "--proxy-cache", str(root / "proxy"),
+               "--resume", str(out), "--epochs", "2", "--batch-size", "8", "--num-samples", "50",
+               "--device", "cpu"])
+    assert rc == 0
+    assert load_checkpoint(out).record["steps"] == 2 * rec["steps"]
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
@@ -273,3 +282,67 @@ def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
     assert 0 < a[0].sum() < 512 and a[1].sum() == 1 and a[2].sum() == 0
     rng = np.random.default_rng(0)
     assert random_thinning(grids, rng, 0.0) is grids and rng.random() == np.random.default_rng(0).random()
+
+
+def _weights(encoder) -> dict:
+    return {k: v.clone() for k, v in encoder.state_dict().items()}
+
+
+@pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5}])
+def test_resumed_training_continues_exactly(tiny, extra):
+    """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
+    steps (the stop falls inside the second epoch: the saved batch order is used)."""
+    _, db, scans, proxy = tiny
+    assert len(scans) // 4 == 4  # 4 steps an epoch
+    cfg = TrainConfig(batch_size=4, k=2, epochs=2, num_samples=50, device="cpu", max_steps=7, **extra)
+    straight = train(scans, db, proxy, cfg, progress=False)
+    first = train(scans, db, proxy, dataclasses.replace(cfg, max_steps=5), progress=False)
+    assert first.state["epoch"] == 2 and first.state["next_batch"] == 1
+    resumed = train(scans, db, proxy, cfg, progress=False, resume=first.state)
+    assert resumed.record["steps"] == 7
+    assert resumed.history["loss"] == straight.history["loss"]
+    a, b = _weights(straight.encoder), _weights(resumed.encoder)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    if extra:
+        assert torch.equal(straight.state["bank"], resumed.state["bank"])
+    with pytest.raises(ValueError, match="lr"):
+        train(scans, db, proxy, dataclasses.replace(cfg, lr=1e-2), progress=False, resume=first.state)
+
+
+def test_bank_step_scores_every_cad_with_the_batch_cads_live():
+    """The whole-database batch: the batch's CADs carry gradient and replace their bank rows; the
+    others come from the bank without gradient; the target is the scans' full P rows."""
+    from model.train import _against_bank
+
+    torch.manual_seed(0)
+    bank = torch.nn.functional.normalize(torch.randn(10, 4), dim=1)
+    before = bank.clone()
+    live = torch.nn.functional.normalize(torch.randn(3, 4), dim=1).requires_grad_(True)
+    rows = torch.tensor([7, 2, 5])
+    full_p = torch.rand(2, 10)
+    cads, batch = _against_bank(live, Batch(rows, full_p[:, rows], None), bank, full_p)
+    assert cads.shape == (10, 4) and torch.equal(batch.proxy, full_p)
+    assert torch.equal(batch.cad_rows, torch.arange(10))
+    others = [i for i in range(10) if i not in (7, 2, 5)]
+    assert torch.equal(cads[others], before[others]) and torch.equal(cads[rows], live)
+    assert torch.equal(bank[rows], live.detach())  # the bank keeps the fresh embeddings
+    cads.sum().backward()
+    assert torch.equal(live.grad, torch.ones(3, 4))
+
+
+def test_listwise_objective_is_the_cross_entropy_of_the_two_softmaxes():
+    from model.objectives import ListwiseObjective
+
+    torch.manual_seed(0)
+    s = torch.nn.functional.normalize(torch.randn(3, 5), dim=1)
+    c = torch.nn.functional.normalize(torch.randn(4, 5), dim=1)
+    p = torch.rand(3, 4)
+    obj = ListwiseObjective(temperature=0.1, target_temperature=0.05)
+    got = obj.loss(s, c, Batch(torch.arange(4), p, None))
+    sim = (s @ c.T).numpy() / 0.1
+    t = np.exp(p.numpy() / 0.05)
+    t /= t.sum(1, keepdims=True)
+    log_q = sim - np.log(np.exp(sim).sum(1, keepdims=True))
+    assert float(got) == pytest.approx(float(-(t * log_q).sum(1).mean()), rel=1e-5)
+    # the minimum is reached where the student's softmax equals the target's
+    assert obj.loss(s, c, Batch(torch.arange(4), p, None)) > -(t * np.log(t)).sum(1).mean() - 1e-6
