@@ -1,4 +1,4 @@
-"""`cadret serve` (uvicorn) and `cadret retrieve` (a client of the service, or a local index)."""
+"""`cadret serve` (uvicorn) and `cadret retrieve` (through cadret.client, or a local index)."""
 
 from __future__ import annotations
 
@@ -51,6 +51,9 @@ def register(subparsers) -> None:
     where.add_argument("--index", type=Path, default=None, help="query a local index store instead")
     r.add_argument("--checkpoint", type=Path, default=None, help="checkpoint of the local --index")
     r.add_argument("--json", action="store_true", help="print the raw JSON response")
+    r.add_argument("--scene-out", type=Path, default=None, metavar="GLB",
+                   help="also write the top CAD placed in its box as a GLB scene (POST /retrieve/scene)")
+    r.add_argument("--scene-points", action="store_true", help="put the query points in the --scene-out GLB")
     r.set_defaults(func=_retrieve)
 
 
@@ -121,41 +124,42 @@ def _read_points(path: Path):
     return pts
 
 
-def _request_body(args: argparse.Namespace) -> dict:
-    """Returns the /retrieve JSON body described by the command-line arguments."""
-    import base64
-
-    import numpy as np
-
-    box = None
+def _box(args: argparse.Namespace) -> dict | None:
+    """Returns the request box the command-line arguments describe, or None."""
     if args.scan2cad is not None:
-        box = json.loads(Path(args.scan2cad).read_text())
-    elif args.size is not None:
+        return json.loads(Path(args.scan2cad).read_text())
+    if args.size is not None:
         if args.center is None:
             raise ValueError("--size needs --center")
-        box = {"center": list(args.center), "size": list(args.size), "heading": args.yaw or 0.0,
-               "up": args.up or "z"}
-    elif args.center is not None or args.extents is not None:
-        if args.center is None or args.extents is None:
-            raise ValueError("--center and --extents go together")
-        rotation = {"quaternion": [1.0, 0.0, 0.0, 0.0]}
-        if args.yaw is not None:
-            rotation = {"yaw": args.yaw, "up": args.up or "y"}
-        elif args.quaternion is not None:
-            rotation = {"quaternion": list(args.quaternion)}
-        box = {"center": list(args.center), "extents": list(args.extents), "rotation": rotation}
+        return {"center": list(args.center), "size": list(args.size), "heading": args.yaw or 0.0,
+                "up": args.up or "z"}
+    if args.center is None and args.extents is None:
+        return None
+    if args.center is None or args.extents is None:
+        raise ValueError("--center and --extents go together")
+    rotation = {"quaternion": [1.0, 0.0, 0.0, 0.0]}
+    if args.yaw is not None:
+        rotation = {"yaw": args.yaw, "up": args.up or "y"}
+    elif args.quaternion is not None:
+        rotation = {"quaternion": list(args.quaternion)}
+    return {"center": list(args.center), "extents": list(args.extents), "rotation": rotation}
+
+
+def _query(args: argparse.Namespace) -> tuple[dict, dict]:
+    """Returns the query object (numpy arrays, as cadret.client takes them) and the request's
+    other fields described by the command-line arguments."""
+    import numpy as np
+
+    box = _box(args)
     if args.voxels is not None:
         with np.load(args.voxels) as z:
             if "occupancy" not in z:
                 raise ValueError(f"--voxels {args.voxels}: no array `occupancy` in the .npz")
             occ = np.asarray(z["occupancy"]).astype(bool)
-            scale = z["scale"].tolist() if "scale" in z else None
+            scale = np.asarray(z["scale"]) if "scale" in z else None
         if occ.ndim == 1:  # bit-packed, as in the crop files
             raise ValueError(f"--voxels {args.voxels}: `occupancy` must be an (R, R, R) grid")
-        obj = {
-            "voxels": {"packed": base64.b64encode(np.packbits(occ.reshape(-1)).tobytes()).decode()},
-            "resolution": int(occ.shape[0]),
-        }
+        obj = {"voxels": occ}
         if scale is not None:
             obj["scale"] = scale
         if box is not None:
@@ -163,17 +167,15 @@ def _request_body(args: argparse.Namespace) -> dict:
     else:
         if box is None:
             raise ValueError("--points needs --center and --extents (the object's box)")
-        pts = _read_points(args.points)
-        obj = {"points": {"base64": base64.b64encode(pts.astype("<f4").tobytes()).decode()}, "box": box}
-    body = {"objects": [obj], "top_k": args.top_k, "heading_search": args.heading_search,
-            "min_score": args.min_score}
+        obj = {"points": _read_points(args.points), "box": box}
+    options = {"top_k": args.top_k, "heading_search": args.heading_search, "min_score": args.min_score}
     if args.rerank is not None:
-        body["rerank"] = args.rerank
+        options["rerank"] = args.rerank
     if args.category:
-        body["categories"] = args.category
+        options["categories"] = args.category
     if args.exclude:
-        body["exclude"] = args.exclude
-    return body
+        options["exclude"] = args.exclude
+    return obj, options
 
 
 def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dict:
@@ -209,37 +211,56 @@ def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dic
 
 
 def _retrieve(args: argparse.Namespace) -> int:
+    """Answers one object through the service (cadret.client) or a local index store."""
+    from cadret.client import (
+        CadretClient,
+        CadretConnectionError,
+        CadretError,
+        RetrieveResult,
+        encode_request,
+    )
+
     if args.top_k < 1:
         raise ValueError(f"--top-k must be >= 1, got {args.top_k}")
-    body = _request_body(args)
+    if args.index is not None and args.scene_out is not None:
+        raise ValueError("--scene-out needs the service (--url): the scene is built by POST /retrieve/scene")
+    obj, options = _query(args)
     if args.index is not None:
         from service.errors import ServiceError
 
         try:
-            answer = _local_retrieve(body, args.index, args.checkpoint)
+            answer = _local_retrieve(encode_request([obj], **options), args.index, args.checkpoint)
         except ServiceError as exc:
             raise ValueError(exc.message) from None
-    else:
-        import httpx
-
-        try:
-            response = httpx.post(args.url.rstrip("/") + "/retrieve", json=body, timeout=60.0)
-        except httpx.HTTPError as exc:
-            print(f"cadret retrieve: cannot reach {args.url}: {exc}", file=sys.stderr)
-            return 1
-        answer = response.json()
-        if response.status_code != 200:
-            err = answer.get("error", {})
-            print(f"cadret retrieve: HTTP {response.status_code}: {err.get('message', answer)}", file=sys.stderr)
-            return 1
-    if args.json:
-        print(json.dumps(answer, indent=2))
+        _print_result(RetrieveResult.from_json(answer), args.json)
         return 0
-    result = answer["results"][0]
-    print(f"index {answer['index_version']}  confidence {result['confidence']:.3f}")
-    for warning in result.get("warnings", []):
-        print(f"warning: {warning}")
-    for match in result["matches"]:
-        print(f"{match['rank']:>3}  {match['score']:.4f}  {match['cad_id']}  ({match['category']})  "
-              f"cosine {match['similarity']:.4f}  turns {match['heading_turns']}")
+    try:
+        with CadretClient(args.url, timeout=60.0) as cadret:
+            _print_result(cadret.retrieve([obj], **options), args.json)
+            if args.scene_out is not None:
+                from cadret.atomic import SHARED, write_bytes_atomic
+
+                glb = cadret.retrieve_scene([obj], include_points=args.scene_points, **options)
+                write_bytes_atomic(args.scene_out, glb, permissions=SHARED)
+                print(f"scene: {args.scene_out} ({len(glb):,} bytes)", file=sys.stderr)
+    except CadretConnectionError as exc:
+        print(f"cadret retrieve: cannot reach {args.url}: {exc.message}", file=sys.stderr)
+        return 1
+    except CadretError as exc:
+        print(f"cadret retrieve: {exc}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _print_result(result, as_json: bool) -> None:
+    """Prints a RetrieveResult of one object: its JSON, or one line per match."""
+    if as_json:
+        print(json.dumps(result.raw, indent=2))
+        return
+    answer = result.results[0]
+    print(f"index {result.index_version}  confidence {answer.confidence:.3f}")
+    for warning in answer.warnings:
+        print(f"warning: {warning}")
+    for match in answer.matches:
+        print(f"{match.rank:>3}  {match.score:.4f}  {match.cad_id}  ({match.category})  "
+              f"cosine {match.similarity:.4f}  turns {match.heading_turns}")

@@ -55,3 +55,32 @@ def test_retrieve_local_options_and_box_forms(cache_dir, checkpoint_dir, cad_db,
     plain = json.loads(capsys.readouterr().out)["results"][0]["matches"]
     assert all(m["heading_turns"] == 0 for m in plain)
     assert [m["similarity"] for m in plain] == sorted((m["similarity"] for m in plain), reverse=True)
+
+
+def test_retrieve_through_the_service(make_live_server, cache_dir, checkpoint_dir, cad_db, db_ids, helpers,
+                                      tmp_path, capsys):
+    """`cadret retrieve --url` goes through cadret.client over real HTTP: the same answer as
+    the local index, the API's errors printed with their code and field."""
+    from cadret.cli import main
+
+    server = make_live_server()
+    vox = helpers.cad_voxels(cad_db, db_ids[9])
+    pts = helpers.voxel_center_points(vox.occupancy, vox.extents, np.eye(3), np.array([1.0, 2.0, 3.0]))
+    points = tmp_path / "pts.npy"
+    np.save(points, pts)
+    query = ["retrieve", "--points", str(points), "--center", "1", "2", "3", "--extents", *map(str, vox.extents),
+             "--top-k", "3", "--json"]
+    assert main([*query, "--url", server]) == 0
+    remote = json.loads(capsys.readouterr().out)
+    assert main([*query, "--index", str(cache_dir / "index"), "--checkpoint", str(checkpoint_dir)]) == 0
+    local = json.loads(capsys.readouterr().out)
+    assert remote["results"][0]["matches"][0]["cad_id"] == db_ids[9]
+    assert [m["cad_id"] for m in remote["results"][0]["matches"]] == [m["cad_id"] for m in local["results"][0]["matches"]]
+    assert main(["retrieve", "--points", str(points), "--center", "1", "2", "3", "--url", server, "--top-k", "2",
+                 "--extents", "0", "1", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "HTTP 422 invalid_input at objects[0].box.extents" in err
+    assert main([*query, "--index", str(cache_dir / "index"), "--checkpoint", str(checkpoint_dir),
+                 "--scene-out", str(tmp_path / "scene.glb")]) == 2
+    assert "--scene-out needs the service" in capsys.readouterr().err
+    assert not (tmp_path / "scene.glb").exists()
