@@ -488,3 +488,17 @@ class AsyncCadretClient(_Base):
 
     async def mesh(self, cad_id: str):
         return _load_mesh(await self._request("GET", _cad_path(cad_id) + "/mesh"))
+
+    async def wait_ready(self, timeout: float = 120.0, interval: float = 0.2) -> dict:
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                response = await self._http.get("/health/ready")
+                if response.status_code == 200:
+                    return response.json()
+                last: CadretError = CadretError.from_response(response)
+            except httpx.TransportError as exc:
+                last = self._fail("/health/ready", exc, 0)
+            if time.monotonic() >= deadline:
+                raise last
+            await asyncio.sleep(interval)

@@ -157,3 +157,27 @@ def test_no_cycle_between_packages():
 
     both = sorted((a, b) for a in PACKAGES for b in reach(a) if a < b and a in reach(b))
     assert not both, f"packages importing each other: {both}"
+
+
+# cadret/ is the standard-library helpers every package may import, plus one leaf: the HTTP
+# client, which applications import without the rest of the project (docs/ARCHITECTURE.md)
+CADRET_THIRD_PARTY = {"cadret.client": {"httpx", "numpy", "trimesh"}}
+
+
+def test_cadret_helpers_import_only_the_standard_library():
+    import sys
+
+    wrong = []
+    for path in sorted((ROOT / "cadret").rglob("*.py")):
+        name = _module_name(path)
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                tops = {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                tops = {(node.module or "").split(".")[0]}
+            else:
+                continue
+            allowed = sys.stdlib_module_names | {"__future__", "cadret"} | CADRET_THIRD_PARTY.get(name, set())
+            wrong += [f"{name} -> {top}" for top in sorted(tops - allowed)]
+    assert not wrong, f"cadret/ imports beyond the standard library (docs/ARCHITECTURE.md): {wrong}"
+    assert "cadret.client" not in GRAPH["cadret.cli"]  # the CLI stays light: verbs import the client

@@ -25,10 +25,12 @@ from cadret.client import (
 )
 from geometry import OrientedBox
 
+TOKEN = "client-token"
+
 
 @pytest.fixture
 def server(make_live_server) -> str:
-    return make_live_server()
+    return make_live_server(admin_token=TOKEN)
 
 
 def _points_query(helpers, cad_db, cad_id, box_of):
@@ -81,6 +83,14 @@ def test_bit_packed_voxel_grid(server, cad_db, db_ids, helpers):
     reference = httpx.post(server + "/retrieve", json=plain, timeout=30).json()["results"][0]
     assert [m.cad_id for m in result.results[0].matches] == [m["cad_id"] for m in reference["matches"]]
     assert result.results[0].confidence == pytest.approx(reference["confidence"])
+
+
+def test_token_reaches_the_admin_view(server, cad_db, db_ids):
+    with CadretClient(server, token=TOKEN) as admin, CadretClient(server) as anonymous:
+        assert admin.index()["catalog"]["root"] == str(cad_db.resolve())
+        assert "root" not in anonymous.index()["catalog"]
+        info = anonymous.cad(db_ids[3])
+        assert info["cad_id"] == db_ids[3] and info["mesh"] == f"/cads/{db_ids[3]}/mesh"
 
 
 def test_errors_carry_status_code_and_field(server, cad_db, db_ids, helpers):
@@ -191,6 +201,8 @@ def test_retries_get_over_dropped_connections_only(server, cad_db, db_ids, helpe
     with CadretClient(dead, retries=1, backoff=0.01) as cadret, pytest.raises(CadretConnectionError) as err:
         cadret.retrieve([{"voxels": vox.occupancy, "scale": vox.scale}])
     assert dead in err.value.message and "2 attempts" in err.value.message
+    with CadretClient(dead) as cadret, pytest.raises(CadretConnectionError):
+        cadret.wait_ready(timeout=0.3, interval=0.05)
 
 
 def test_async_client_matches_the_sync_client(server, cad_db, db_ids, helpers):
@@ -203,9 +215,11 @@ def test_async_client_matches_the_sync_client(server, cad_db, db_ids, helpers):
             mesh = await results[0].results[0].matches[0].mesh()
             with pytest.raises(CadretError) as err:
                 await cadret.cad("03001627/no-such-model")
-            return results, mesh, err.value
+            ready = await cadret.wait_ready(timeout=5)
+            return results, mesh, err.value, ready
 
-    results, mesh, error = asyncio.run(run())
+    results, mesh, error, ready = asyncio.run(run())
+    assert ready["status"] == "ready" and ready["index_version"] == results[0].index_version
     with CadretClient(server) as cadret:
         expected = [cadret.retrieve(q, top_k=2) for q in queries]
         assert np.array_equal(mesh.vertices, cadret.mesh(db_ids[0]).vertices)
@@ -235,3 +249,18 @@ def test_place_puts_each_cad_on_the_query_box(server, cad_db, db_ids, helpers):
             np.testing.assert_allclose(match.place(np.asarray(mesh.vertices)), placed.vertices, atol=1e-12)
             assert np.array_equal(mesh.vertices, on_disk.vertices)  # place() moved a copy
     assert {m.heading_turns for m in matches} <= {0, 1, 2, 3}
+
+
+def test_the_readme_first_example_runs(server, capsys):
+    """README.md's "A first request" runs as written against a real server (its URL swapped)."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("### A first request"):]
+    start = section.index(".venv/bin/python - <<'EOF'\n") + len(".venv/bin/python - <<'EOF'\n")
+    script = section[start:section.index("\nEOF\n", start)]
+    assert "http://127.0.0.1:8000" in script
+    exec(compile(script.replace("http://127.0.0.1:8000", server), "README.md", "exec"), {"__name__": "__main__"})
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("confidence ") and len(lines) == 1 + 5 + 1
+    assert lines[-1].startswith("placed bounds [[")
