@@ -215,7 +215,7 @@ def encode_request(objects: Sequence[Mapping], top_k: int = 5, **options: Any) -
 
 
 # ------------------------------------------------------------------ results
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # compared by identity: an array field has no truth value
 class Match:
     """One CAD matched to a query object; ``transform`` (4, 4) takes the CAD's normalised mesh
     (what `mesh()` downloads) onto the query box, turned by ``heading_turns`` quarter turns."""
@@ -304,9 +304,10 @@ def _load_mesh(response: httpx.Response):
 
     kind = response.headers.get("content-type", "").split(";")[0].strip()
     file_type = {"model/gltf-binary": "glb", "model/obj": "obj", "model/ply": "ply"}.get(kind, "obj")
-    # the file as served, vertices in file order: the transform was computed on exactly these
+    # the file as served, vertices in file order: the transform was computed on exactly these;
+    # an OBJ's MTL and textures are not in the response, so not looked for
     return trimesh.load(io.BytesIO(response.content), file_type=file_type, force="mesh", process=False,
-                        maintain_order=True)
+                        maintain_order=True, skip_materials=file_type == "obj")
 
 
 class _Base:
@@ -352,7 +353,7 @@ class _Base:
 
 
 class CadretClient(_Base):
-    """A synchronous client of one cadret service (thread-safe; reuses its connections).
+    """A synchronous client of one cadret service (it reuses its connections).
 
     Args:
         url: the service, e.g. ``http://127.0.0.1:8000``.

@@ -264,3 +264,24 @@ def test_the_readme_first_example_runs(server, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("confidence ") and len(lines) == 1 + 5 + 1
     assert lines[-1].startswith("placed bounds [[")
+
+
+@pytest.mark.slow
+def test_place_real_shapenet_meshes_on_the_query_box(make_live_server, realdata):
+    """Real ShapeNet v2 OBJs (groups, materials, the centroid-centred frame) served and placed:
+    every match's mesh bounds land on the query box."""
+    from geometry import GridSpec
+    from readers.voxel_cache import voxelize_cad
+
+    root = realdata / "shapenet-v2"
+    server = make_live_server(cad_root=root)
+    chair = root / "03001627" / "235c8ef29ef5fc5bafd49046c1129780" / "models" / "model_normalized.obj"
+    vox = voxelize_cad(chair, GridSpec())
+    box = OrientedBox.from_yaw([-2.0, 0.3, 0.5], vox.extents * 0.9, -0.7, up="z")
+    with CadretClient(server) as cadret:
+        matches = cadret.retrieve([{"voxels": vox.occupancy, "box": box}], top_k=6).results[0].matches
+        assert matches[0].cad_id == "03001627/235c8ef29ef5fc5bafd49046c1129780" and len(matches) == 6
+        for match in matches:
+            local = box.world_to_box(match.place(match.mesh()).vertices)
+            np.testing.assert_allclose(local.min(axis=0), -box.extents / 2, atol=1e-9)
+            np.testing.assert_allclose(local.max(axis=0), box.extents / 2, atol=1e-9)
