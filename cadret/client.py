@@ -244,11 +244,11 @@ class Match:
         placed.apply_transform(self.transform)
         return placed
 
-    def mesh(self):
+    def mesh(self, format: str | None = None):
         """Downloads this CAD's mesh (a trimesh); a coroutine from an `AsyncCadretClient`."""
         if self._client is None:
             raise RuntimeError("this match was not answered through a client: no service to download from")
-        return self._client.mesh(self.cad_id)
+        return self._client.mesh(self.cad_id, format=format)
 
     @classmethod
     def from_json(cls, data: Mapping, client: Any = None) -> Match:
@@ -297,6 +297,10 @@ def _cad_path(cad_id: str) -> str:
     if not sep or not synset or not model_id:
         raise ValueError(f"cad_id: expected '<synset>/<model_id>', got {cad_id!r}")
     return f"/cads/{quote(synset, safe='')}/{quote(model_id, safe='')}"
+
+
+def _format(format: str | None) -> dict:
+    return {} if format is None else {"format": format}
 
 
 def _load_mesh(response: httpx.Response):
@@ -413,9 +417,10 @@ class CadretClient(_Base):
         """``GET /cads/{synset}/{model_id}``: one CAD's metadata."""
         return self._request("GET", _cad_path(cad_id)).json()
 
-    def mesh(self, cad_id: str):
-        """``GET /cads/{synset}/{model_id}/mesh``: the CAD's normalised mesh, as a trimesh."""
-        return _load_mesh(self._request("GET", _cad_path(cad_id) + "/mesh"))
+    def mesh(self, cad_id: str, format: str | None = None):
+        """``GET /cads/{synset}/{model_id}/mesh``: the CAD's normalised mesh, as a trimesh;
+        ``format`` (``"obj"``, ``"glb"``) asks for that file format where the service has it."""
+        return _load_mesh(self._request("GET", _cad_path(cad_id) + "/mesh", params=_format(format)))
 
     def wait_ready(self, timeout: float = 120.0, interval: float = 0.2) -> dict:
         """Polls ``GET /health/ready`` until the service has an index live; returns its answer.
@@ -487,8 +492,8 @@ class AsyncCadretClient(_Base):
     async def cad(self, cad_id: str) -> dict:
         return (await self._request("GET", _cad_path(cad_id))).json()
 
-    async def mesh(self, cad_id: str):
-        return _load_mesh(await self._request("GET", _cad_path(cad_id) + "/mesh"))
+    async def mesh(self, cad_id: str, format: str | None = None):
+        return _load_mesh(await self._request("GET", _cad_path(cad_id) + "/mesh", params=_format(format)))
 
     async def wait_ready(self, timeout: float = 120.0, interval: float = 0.2) -> dict:
         deadline = time.monotonic() + timeout
