@@ -122,17 +122,17 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     if _is_box(value):
-        return _box(value)
+        return _box(value, "box")
     return value
 
 
-def _box(box: Any) -> Any:
+def _box(box: Any, name: str) -> Any:
     """An ``OrientedBox`` (anything with center, extents, rotation (3, 3)) as the API's box."""
     if not _is_box(box):
         return _jsonable(box)
     rotation = np.asarray(box.rotation, dtype=np.float64)
     if rotation.shape != (3, 3):
-        raise ValueError(f"box.rotation: expected a (3, 3) matrix, got shape {rotation.shape}")
+        raise ValueError(f"{name}.rotation: expected a (3, 3) matrix, got shape {rotation.shape}")
     return {"center": np.asarray(box.center, dtype=np.float64).tolist(),
             "extents": np.asarray(box.extents, dtype=np.float64).tolist(),
             "rotation": {"matrix": rotation.tolist()}}
@@ -200,7 +200,7 @@ def encode_object(obj: Mapping, name: str = "objects[0]") -> dict:
     if "mesh" in out:
         out["mesh"] = _mesh(out["mesh"], name)
     if out.get("box") is not None:
-        out["box"] = _box(out["box"])
+        out["box"] = _box(out["box"], f"{name}.box")
     return _jsonable(out)
 
 

@@ -85,6 +85,22 @@ def test_bit_packed_voxel_grid(server, cad_db, db_ids, helpers):
     assert result.results[0].confidence == pytest.approx(reference["confidence"])
 
 
+def test_mesh_object_from_a_trimesh(server, cad_db, db_ids):
+    """A trimesh goes out as base64 float32 vertices and int32 faces and matches its CAD."""
+    cad_id = db_ids[20]
+    mesh = trimesh.load(cad_db / cad_id / "models" / "model_normalized.obj", force="mesh", process=False)
+    lo, hi = mesh.bounds
+    box = OrientedBox.from_yaw([0.5, 1.5, -1.0], (hi - lo) * 1.3, 2.0)
+    scan = trimesh.Trimesh(box.box_to_world((mesh.vertices - (lo + hi) / 2) * 1.3), mesh.faces, process=False)
+    sent = encode_object({"mesh": scan, "box": box})["mesh"]
+    vertices = np.frombuffer(base64.b64decode(sent["vertices"]["base64"]), "<f4").reshape(-1, 3)
+    faces = np.frombuffer(base64.b64decode(sent["faces"]["base64"]), "<i4").reshape(-1, 3)
+    assert np.array_equal(vertices, scan.vertices.astype(np.float32)) and np.array_equal(faces, scan.faces)
+    with CadretClient(server) as cadret:
+        best = cadret.retrieve([{"mesh": scan, "box": box}], top_k=3).results[0].matches[0]
+    assert best.cad_id == cad_id
+
+
 def test_token_reaches_the_admin_view(server, cad_db, db_ids):
     with CadretClient(server, token=TOKEN) as admin, CadretClient(server) as anonymous:
         assert admin.index()["catalog"]["root"] == str(cad_db.resolve())
