@@ -1,26 +1,25 @@
-"""A small PLY reader/writer for the ScanNet meshes (numpy structured dtypes, no per-vertex Python).
+"""PLY files: a thin layer over trimesh's PLY reader (``trimesh.exchange.ply``), and the writer
+of the ScanNet layout.
 
-Reads binary little/big-endian and ASCII PLY with scalar vertex properties and a face list
-property. Triangle-only face lists (the ScanNet case) are read in one ``np.frombuffer``; mixed
-polygon sizes fall back to a loop and are fan-triangulated.
+trimesh parses the header and body (binary little/big-endian and ASCII, scalar and list
+properties on any element); this module keeps the project's ``PlyData`` shape (the vertex
+properties as one structured array, triangles as (F, 3) int64, other polygons triangulated
+as trimesh does), checks that the body holds what the header declares, and names the file
+in its errors. trimesh cannot read binary faces of mixed polygon sizes: a PlyError says so.
 """
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from trimesh.exchange.ply import load_ply
+from trimesh.geometry import triangulate_quads
 
 from cadret.atomic import atomic_write
-
-_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}
 
 
 class PlyError(ValueError):
@@ -55,117 +54,105 @@ class PlyData:
         return np.stack([self.vertex["red"], self.vertex["green"], self.vertex["blue"]], axis=1).astype(np.uint8)
 
 
-def read_ply(path: str | os.PathLike) -> PlyData:
-    """Returns the vertices and triangles of a PLY file.
+def read_ply(source: str | os.PathLike | bytes, name: str | None = None) -> PlyData:
+    """Returns the vertices and triangles of a PLY file (binary little/big-endian or ASCII).
+
+    Polygons other than triangles are triangulated as trimesh triangulates them
+    (``trimesh.geometry.triangulate_quads``), so ``faces`` matches ``trimesh.load(...,
+    process=False).faces``.
+
+    Args:
+        source: a path or the file's bytes.
+        name: what errors call the file (default: the path, else "PLY data").
 
     Raises:
-        PlyError: bad header, unsupported layout or truncated body (names the file).
+        PlyError: not a PLY file, a bad header, a truncated or inconsistent body, or binary
+            faces of mixed polygon sizes (which trimesh's reader cannot read); names the file.
     """
-    p = Path(path)
-    raw = p.read_bytes()
+    if isinstance(source, bytes | bytearray | memoryview):
+        label, raw = name or "PLY data", bytes(source)
+    else:
+        label = name or str(source)
+        try:
+            raw = Path(source).read_bytes()
+        except OSError as exc:
+            raise PlyError(f"{label}: cannot read ({exc.strerror or exc})") from None
+    try:
+        return _read(raw)
+    except PlyError as exc:
+        raise PlyError(f"{label}: {exc}") from None
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as exc:
+        # what trimesh's parser or numpy raise on a malformed header or body
+        raise PlyError(f"{label}: malformed or truncated PLY ({type(exc).__name__}: {exc})") from None
+
+
+def _read(raw: bytes) -> PlyData:
     end = raw.find(b"end_header")
     if not raw.startswith(b"ply") or end < 0:
-        raise PlyError(f"{p}: not a PLY file")
-    body_start = raw.index(b"\n", end) + 1
-    header = raw[:end].decode("ascii", errors="replace").splitlines()
-    fmt = None
-    comments: list[str] = []
-    elements: list[dict] = []
-    for line in header[1:]:
-        parts = line.split()
-        if not parts:
-            continue
-        if parts[0] == "format":
-            fmt = parts[1]
-        elif parts[0] in ("comment", "obj_info"):
-            comments.append(line[len(parts[0]) + 1 :])
-        elif parts[0] == "element":
-            elements.append({"name": parts[1], "count": int(parts[2]), "props": []})
-        elif parts[0] == "property":
-            if not elements:
-                raise PlyError(f"{p}: property before any element")
-            if parts[1] == "list":
-                elements[-1]["props"].append(("list", parts[4], _TYPES[parts[2]], _TYPES[parts[3]]))
-            else:
-                if parts[1] not in _TYPES:
-                    raise PlyError(f"{p}: unknown property type {parts[1]!r}")
-                elements[-1]["props"].append(("scalar", parts[2], _TYPES[parts[1]]))
-    if fmt not in ("binary_little_endian", "binary_big_endian", "ascii"):
-        raise PlyError(f"{p}: unsupported format {fmt!r}")
-    if fmt == "ascii":
-        return _read_ascii(p, raw[body_start:], elements, comments)
-    endian = "<" if fmt == "binary_little_endian" else ">"
-    offset = body_start
-    vertex = np.zeros(0, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
-    faces = np.zeros((0, 3), dtype=np.int64)
-    try:
-        for el in elements:
-            if all(kind == "scalar" for kind, *_ in el["props"]):
-                dtype = np.dtype([(name, endian + t) for _, name, t in el["props"]])
-                arr = np.frombuffer(raw, dtype=dtype, count=el["count"], offset=offset)
-                offset += dtype.itemsize * el["count"]
-                if el["name"] == "vertex":
-                    vertex = arr
-            elif el["name"] == "face" and len(el["props"]) == 1:
-                _, _, count_t, index_t = el["props"][0]
-                faces, offset = _read_binary_faces(p, raw, offset, el["count"], endian + count_t, endian + index_t)
-            else:
-                raise PlyError(f"{p}: unsupported element {el['name']!r} with list properties")
-    except ValueError as exc:
-        if isinstance(exc, PlyError):
-            raise
-        raise PlyError(f"{p}: truncated or inconsistent body ({exc})") from exc
-    return PlyData(vertex=vertex, faces=faces, comments=comments)
+        raise PlyError("not a PLY file (no 'ply' magic or no end_header)")
+    comments = []
+    for line in raw[:end].decode("ascii", "replace").splitlines():
+        word, _, rest = line.strip().partition(" ")
+        if word in ("comment", "obj_info"):
+            comments.append(rest)
+    # fix_texture=False keeps the file's vertices (no split by UV): callers index them
+    loaded = load_ply(io.BytesIO(raw), fix_texture=False, skip_materials=True)
+    elements = loaded["metadata"]["_ply_raw"]
+    for key, element in elements.items():
+        got = _length(element.get("data"))
+        if element["length"] and got != element["length"]:
+            raise PlyError(f"element {key!r} declares {element['length']} rows, the body holds {got}")
+    if "vertex" not in elements:
+        raise PlyError("no vertex element")
+    vertex = _structured(elements["vertex"])
+    if not {"x", "y", "z"} <= set(vertex.dtype.names or ()):
+        raise PlyError(f"the vertex element has no x, y, z (properties: {list(vertex.dtype.names or ())})")
+    faces = loaded.get("faces")
+    if faces is None or len(faces) == 0:
+        return PlyData(vertex=vertex, faces=np.zeros((0, 3), np.int64), comments=comments)
+    _check_binary_list_sizes(elements["face"])
+    faces = triangulate_quads(faces) if np.ndim(faces) != 2 or np.shape(faces)[1] != 3 else faces
+    return PlyData(vertex=vertex, faces=np.asarray(faces, np.int64).reshape(-1, 3), comments=comments)
 
 
-def _read_binary_faces(p, raw, offset, count, count_t, index_t):
-    """Returns ((F, 3) int64 triangles, new offset) of a binary face list."""
-    if count == 0:
-        return np.zeros((0, 3), dtype=np.int64), offset
-    tri = np.dtype([("n", count_t), ("v", index_t, (3,))])
-    if offset + tri.itemsize * count <= len(raw):
-        arr = np.frombuffer(raw, dtype=tri, count=count, offset=offset)
-        if np.all(arr["n"] == 3):
-            return arr["v"].astype(np.int64), offset + tri.itemsize * count
-    # polygons of mixed sizes: walk them, fan-triangulate
-    csize, isize = np.dtype(count_t).itemsize, np.dtype(index_t).itemsize
-    out = []
-    for _ in range(count):
-        n = int(np.frombuffer(raw, dtype=count_t, count=1, offset=offset)[0])
-        offset += csize
-        idx = np.frombuffer(raw, dtype=index_t, count=n, offset=offset).astype(np.int64)
-        offset += isize * n
-        out.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, n - 1))
-    return np.asarray(out, dtype=np.int64).reshape(-1, 3), offset
+def _length(data) -> int:
+    if data is None:
+        return 0
+    if isinstance(data, dict):
+        return min((len(v) for v in data.values()), default=0)
+    return len(data)
 
 
-def _read_ascii(p, body: bytes, elements, comments) -> PlyData:
-    tokens = body.decode("ascii", errors="replace").split()
-    pos = 0
-    vertex = np.zeros(0, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
-    faces: list[list[int]] = []
-    try:
-        for el in elements:
-            if all(kind == "scalar" for kind, *_ in el["props"]):
-                k = len(el["props"])
-                vals = np.asarray(tokens[pos : pos + k * el["count"]], dtype=np.float64).reshape(el["count"], k)
-                pos += k * el["count"]
-                dtype = np.dtype([(name, t) for _, name, t in el["props"]])
-                arr = np.zeros(el["count"], dtype=dtype)
-                for j, (_, name, _) in enumerate(el["props"]):
-                    arr[name] = vals[:, j]
-                if el["name"] == "vertex":
-                    vertex = arr
-            else:
-                for _ in range(el["count"]):
-                    n = int(tokens[pos])
-                    idx = [int(t) for t in tokens[pos + 1 : pos + 1 + n]]
-                    pos += 1 + n
-                    if el["name"] == "face":
-                        faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, n - 1))
-    except (ValueError, IndexError) as exc:
-        raise PlyError(f"{p}: truncated or malformed ASCII body ({exc})") from exc
-    return PlyData(vertex=vertex, faces=np.asarray(faces, dtype=np.int64).reshape(-1, 3), comments=comments)
+def _check_binary_list_sizes(face: dict) -> None:
+    """trimesh reads a binary list property at the size of its first row: a file whose rows
+    differ would be misread, so every row's count must equal that size."""
+    data = face["data"]
+    if not isinstance(data, np.ndarray) or not data.dtype.names:
+        return  # ASCII: trimesh reads rows of any size
+    for name in data.dtype.names:
+        sub = data.dtype[name]
+        if sub.names and len(sub.names) == 2 and sub[sub.names[1]].shape:
+            counts = data[name][sub.names[0]]
+            if counts.size and np.any(counts != sub[sub.names[1]].shape[0]):
+                raise PlyError(f"face property {name!r} mixes list sizes in a binary body, "
+                               "which trimesh's reader does not read")
+
+
+def _structured(element: dict) -> np.ndarray:
+    """The scalar properties of a trimesh PLY element as one structured (n,) native-endian array."""
+    data = element.get("data")
+    if isinstance(data, np.ndarray) and data.dtype.names:  # binary: one structured array
+        columns = {n: data[n] for n in data.dtype.names if data.dtype[n].shape == () and data.dtype[n].names is None}
+    elif isinstance(data, dict):  # ASCII: a column per property, (n, 1) or (n,)
+        columns = {n: np.asarray(v).reshape(len(v), -1)[:, 0] for n, v in data.items()
+                   if "$LIST" not in element["properties"][n] and np.asarray(v).dtype != object}
+    else:  # an element of no rows
+        columns = {n: np.zeros(0, np.dtype(t)) for n, t in element["properties"].items() if "$LIST" not in t}
+    out = np.zeros(_length(columns) if columns else element["length"],
+                   dtype=[(n, v.dtype.newbyteorder("=")) for n, v in columns.items()])
+    for n, v in columns.items():
+        out[n] = v
+    return out
 
 
 def write_ply(

@@ -124,4 +124,5 @@ def test_ply_ascii_and_polygons(tmp_path):
         "0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n"
     )
     data = read_ply(path)
-    assert data.points.shape == (4, 3) and data.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+    # the quad split as trimesh splits it (readers.ply is a layer over trimesh's reader)
+    assert data.points.shape == (4, 3) and data.faces.tolist() == [[0, 1, 2], [2, 3, 0]]
