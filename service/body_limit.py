@@ -1,12 +1,27 @@
-"""The request body limit: a pure ASGI middleware answering 413 above ``CADRET_MAX_BODY_BYTES``."""
+"""The request body limit and request body decoding: a pure ASGI middleware.
+
+Bodies above ``CADRET_MAX_BODY_BYTES`` (declared or streamed) get a 413. A body sent with
+``Content-Encoding: gzip`` is decompressed here, as it streams in, at most the limit plus one
+byte at a time, so the limit holds for the decoded size too and a gzip bomb costs the limit in
+memory, never its expanded size; the app behind sees the decoded body without the encoding
+header. A broken gzip stream is a 400, an encoding other than gzip a 415.
+"""
 
 from __future__ import annotations
 
+import zlib
+
 from service.errors import error_json
+
+ENCODINGS = ("gzip",)
+_IDENTITY = ("", "identity")
+_GZIP = ("gzip", "x-gzip")
+_GZIP_WBITS = 16 + zlib.MAX_WBITS  # the gzip container, not raw deflate or zlib
 
 
 class BodyLimitMiddleware:
-    """Pure ASGI middleware answering 413 to bodies above ``max_bytes`` (declared or streamed)."""
+    """Pure ASGI middleware answering 413 to bodies above ``max_bytes`` (declared, streamed or
+    decompressed) and decoding gzip request bodies."""
 
     def __init__(self, app, max_bytes: int) -> None:
         self.app = app
@@ -16,21 +31,44 @@ class BodyLimitMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        declared = dict(scope.get("headers") or []).get(b"content-length")
+        headers = dict(scope.get("headers") or [])
+        declared = headers.get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
             await self._reject(scope, receive, send)
             return
+        codings = [c.strip() for c in headers.get(b"content-encoding", b"").decode("latin-1").lower().split(",")]
+        codings = [c for c in codings if c not in _IDENTITY]
+        gunzip = None
+        if codings:
+            if len(codings) > 1 or codings[0] not in _GZIP:
+                await self._unsupported(scope, receive, send, ", ".join(codings))
+                return
+            gunzip = _Gunzip(self.max_bytes)
+            # the app reads the decoded body: neither the encoding nor the encoded length applies to it
+            scope = dict(scope, headers=[(k, v) for k, v in scope["headers"]
+                                         if k not in (b"content-encoding", b"content-length")])
         seen = 0
-        too_large = False
+        failure = None  # the response answered instead of the app's, once the body is refused
 
         async def limited_receive():
-            nonlocal seen, too_large
+            nonlocal seen, failure
             message = await receive()
             if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
+                body = message.get("body", b"")
+                seen += len(body)
                 if seen > self.max_bytes:
-                    too_large = True
-                    raise _BodyTooLarge
+                    failure = self._too_large()
+                    raise _BodyRefused
+                if gunzip is not None:
+                    try:
+                        body = gunzip.feed(body, final=not message.get("more_body", False))
+                    except _BodyTooLarge:
+                        failure = self._too_large(decoded=True)
+                        raise _BodyRefused from None
+                    except zlib.error as exc:
+                        failure = error_json(400, "malformed_body", f"body: not a valid gzip stream ({exc})", "body")
+                        raise _BodyRefused from None
+                    message = dict(message, body=body)
             return message
 
         started = False
@@ -38,11 +76,11 @@ class BodyLimitMiddleware:
 
         async def send_wrapper(message) -> None:
             nonlocal started, replaced
-            if too_large:
-                # the app reacted to the cut-off body (FastAPI answers 400): answer 413 instead
+            if failure is not None:
+                # the app reacted to the cut-off body (FastAPI answers 400 or 500): answer ours instead
                 if not replaced and not started:
                     replaced = True
-                    await self._reject(scope, receive, send)
+                    await failure(scope, receive, send)
                 return
             if message["type"] == "http.response.start":
                 started = True
@@ -50,23 +88,65 @@ class BodyLimitMiddleware:
 
         try:
             await self.app(scope, limited_receive, send_wrapper)
-        except _BodyTooLarge:
-            if not started and not replaced:
-                await self._reject(scope, receive, send)
         except Exception:
-            if too_large and not started and not replaced:
-                await self._reject(scope, receive, send)
-            else:
+            if failure is None:
                 raise
+        if failure is not None and not started and not replaced:
+            await failure(scope, receive, send)
+
+    def _too_large(self, decoded: bool = False):
+        what = "decompressed request body" if decoded else "request body"
+        return error_json(413, "body_too_large", f"{what} exceeds CADRET_MAX_BODY_BYTES = {self.max_bytes} bytes")
 
     async def _reject(self, scope, receive, send) -> None:
-        response = error_json(
-            413,
-            "body_too_large",
-            f"request body exceeds CADRET_MAX_BODY_BYTES = {self.max_bytes} bytes",
-        )
+        await self._too_large()(scope, receive, send)
+
+    async def _unsupported(self, scope, receive, send, coding: str) -> None:
+        message = f"content-encoding {coding!r} is not read here; send one of: {', '.join(ENCODINGS)} (or none)"
+        response = error_json(415, "unsupported_media_type", message, "content-encoding",
+                              details=[{"field": "content-encoding", "message": message, "accepted": list(ENCODINGS)}])
+        response.headers["Accept-Encoding"] = ", ".join(ENCODINGS)  # RFC 9110 15.5.16
         await response(scope, receive, send)
 
 
+class _Gunzip:
+    """Incremental gzip decoding (members one after the other, as gzip allows) of at most
+    ``limit`` bytes out."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self.out = 0
+        self.decoder = zlib.decompressobj(_GZIP_WBITS)
+
+    def feed(self, data: bytes, final: bool) -> bytes:
+        """Returns the decoded bytes of the next piece of the stream.
+
+        Raises:
+            _BodyTooLarge: more than ``limit`` bytes decoded in all. zlib.error: not gzip, or
+                ``final`` and the stream is cut short.
+        """
+        pieces = []
+        while data:
+            # never more than one byte past the limit, whatever the ratio of the stream
+            piece = self.decoder.decompress(data, self.limit - self.out + 1)
+            self.out += len(piece)
+            if self.out > self.limit:
+                raise _BodyTooLarge
+            pieces.append(piece)
+            if self.decoder.eof:
+                data = self.decoder.unused_data
+                if data:
+                    self.decoder = zlib.decompressobj(_GZIP_WBITS)
+            else:
+                data = self.decoder.unconsumed_tail
+        if final and not self.decoder.eof:
+            raise zlib.error("the stream ends before its gzip trailer")
+        return b"".join(pieces)
+
+
+class _BodyRefused(Exception):
+    """Raised into the app by ``receive`` once the body is refused (too large, not decodable)."""
+
+
 class _BodyTooLarge(Exception):
-    """Raised into the app by ``receive`` once the streamed body passes the limit."""
+    """The decoded body passed the limit."""

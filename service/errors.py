@@ -24,9 +24,9 @@ _OBJECT_TAGS = ("voxels", "points", "mesh")
 _UNION_TAGS = {
     "voxels": ("dense", "indices", "packed"),
     "rotation": ("quaternion", "matrix", "yaw"),
-    "points": ("list", "base64"),
-    "vertices": ("list", "base64"),
-    "faces": ("list", "base64"),
+    "points": ("list", "base64", "file"),
+    "vertices": ("list", "base64", "file"),
+    "faces": ("list", "base64", "file"),
     "box": ("extents", "trs", "size"),
 }
 
@@ -65,10 +65,28 @@ class MalformedJsonError(ServiceError):
     status = 422
     code = "malformed_json"
 
-    def __init__(self, position: int | None, reason: str) -> None:
+    def __init__(self, position: int | None, reason: str, field: str = "body") -> None:
         at = f" at character {position}" if position is not None else ""
-        message = f"body: not valid JSON{at} ({reason})"
-        super().__init__(message, "body", [{"field": "body", "message": message}])
+        message = f"{field}: not valid JSON{at} ({reason})"
+        super().__init__(message, field, [{"field": field, "message": message}])
+
+
+class MalformedBodyError(ServiceError):
+    """The body cannot be decoded as its headers say (a broken gzip stream or multipart body)."""
+
+    status = 400
+    code = "malformed_body"
+
+
+class UnsupportedMediaTypeError(ServiceError):
+    """A Content-Type or Content-Encoding the route does not read; ``accepted`` lists what it does."""
+
+    status = 415
+    code = "unsupported_media_type"
+
+    def __init__(self, message: str, field: str, accepted: tuple[str, ...]) -> None:
+        super().__init__(message, field, [{"field": field, "message": message, "accepted": list(accepted)}])
+        self.accepted = accepted
 
 
 class InvalidInputError(ServiceError):

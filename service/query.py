@@ -38,6 +38,7 @@ from service.schemas import (
     Base64Points,
     Box,
     DenseVoxels,
+    FilePart,
     MatrixRotation,
     MeshObject,
     PackedVoxels,
@@ -209,9 +210,20 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
     return QueryGrid(occupancy=occ, scale=scale, box=box)
 
 
+def _file_array(part: FilePart, field: str) -> np.ndarray:
+    """The array of a file part (decoded by service.bodies.resolve_files)."""
+    if part.array is None:
+        raise InvalidInputError(f"{field}: file parts are read from a multipart/form-data body only", field)
+    return part.array
+
+
 def _decode_xyz(points, max_points: int, field: str) -> np.ndarray:
-    """(N, 3) float64 of a list of [x, y, z] or base64 float32 triples; ``field`` names them."""
-    if isinstance(points, Base64Points):
+    """(N, 3) float64 of a list of [x, y, z], base64 float32 triples or a decoded file part;
+    ``field`` names them."""
+    if isinstance(points, FilePart):
+        sub = f"{field}.file"
+        pts = _file_array(points, sub)
+    elif isinstance(points, Base64Points):
         sub = f"{field}.base64"
         raw = _decode_b64(points.base64, sub)
         if len(raw) % 12:
@@ -283,6 +295,8 @@ def mesh_query(obj: MeshObject, spec: GridSpec, max_points: int, field: str, min
             raise InvalidInputError(f"{sub}.base64 must decode to a multiple of 12 bytes (int32 i, j, k), "
                                     f"got {len(raw)}", f"{sub}.base64")
         faces = np.frombuffer(raw, dtype="<i4").reshape(-1, 3).astype(np.int64)
+    elif isinstance(obj.mesh.faces, FilePart):
+        faces = _file_array(obj.mesh.faces, f"{sub}.file")
     else:
         try:
             faces = np.asarray(obj.mesh.faces, dtype=np.int64).reshape(-1, 3)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, field_validator
 
 from index.rerank import RERANK
 
@@ -45,13 +45,29 @@ def _key_discriminator(*keys: str):
     )
 
 
-def _list_or_base64(value) -> str | None:
-    """Picks the member of a `list | {"base64": ...}` union (points, vertices, faces)."""
+def _array_form(value) -> str | None:
+    """Picks the member of a `list | {"base64": ...} | {"file": ...}` union (points, vertices, faces)."""
     if isinstance(value, list):
         return "list"
-    if isinstance(value, dict) or (isinstance(value, BaseModel) and "base64" in type(value).model_fields):
-        return "base64"
+    if isinstance(value, dict):
+        return "file" if "file" in value else "base64"
+    if isinstance(value, BaseModel):
+        return "file" if isinstance(value, FilePart) else "base64"
     return None
+
+
+class FilePart(_Strict):
+    """An array sent as a file part of a multipart/form-data body, named by its part name: a PLY
+    (binary or ASCII; its vertices, or its faces for `faces`), an NPY of shape (N, 3), or raw
+    little-endian float32 x, y, z triples (int32 i, j, k for `faces`)."""
+
+    file: str = Field(min_length=1, description="the name of the multipart file part")
+    # the decoded (N, 3) array, set by service.bodies.resolve_files before the query runs
+    _array: object = PrivateAttr(None)
+
+    @property
+    def array(self):
+        return self._array
 
 
 # ------------------------------------------------------------------ voxels
@@ -171,13 +187,15 @@ class PointsObject(_Strict):
     """
 
     points: Annotated[
-        Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")],
+        Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")]
+        | Annotated[FilePart, Tag("file")],
         Discriminator(
-            _list_or_base64,
+            _array_form,
             custom_error_type="points_kind",
-            custom_error_message="must be a list of [x, y, z] or {'base64': ...}",
+            custom_error_message="must be a list of [x, y, z], {'base64': ...} or {'file': part}",
         ),
-    ] = Field(description="world points: [[x, y, z], ...] or {'base64': float32 LE xyz}")
+    ] = Field(description="world points: [[x, y, z], ...], {'base64': float32 LE xyz} or "
+              "{'file': part name} (multipart bodies)")
     box: AnyBox = Field(description="the object's box: {center, extents, rotation}, a Scan2CAD "
                         "{trs, bbox, center}, or a world-axis {center, size, heading, up}")
 
@@ -190,16 +208,18 @@ class Base64Faces(_Strict):
 
 class MeshBody(_Strict):
     vertices: Annotated[
-        Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")],
-        Discriminator(_list_or_base64, custom_error_type="points_kind",
-                      custom_error_message="must be a list of [x, y, z] or {'base64': ...}"),
-    ] = Field(description="world vertices: [[x, y, z], ...] or {'base64': float32 LE xyz}")
+        Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")]
+        | Annotated[FilePart, Tag("file")],
+        Discriminator(_array_form, custom_error_type="points_kind",
+                      custom_error_message="must be a list of [x, y, z], {'base64': ...} or {'file': part}"),
+    ] = Field(description="world vertices: [[x, y, z], ...], {'base64': float32 LE xyz} or {'file': part name}")
     faces: Annotated[
         Annotated[list[Annotated[list[int], Field(min_length=3, max_length=3)]], Tag("list")]
-        | Annotated[Base64Faces, Tag("base64")],
-        Discriminator(_list_or_base64, custom_error_type="faces_kind",
-                      custom_error_message="must be a list of [i, j, k] or {'base64': ...}"),
-    ] = Field(description="triangles as vertex indices: [[i, j, k], ...] or {'base64': int32 LE}")
+        | Annotated[Base64Faces, Tag("base64")] | Annotated[FilePart, Tag("file")],
+        Discriminator(_array_form, custom_error_type="faces_kind",
+                      custom_error_message="must be a list of [i, j, k], {'base64': ...} or {'file': part}"),
+    ] = Field(description="triangles as vertex indices: [[i, j, k], ...], {'base64': int32 LE} or "
+              "{'file': part name}")
 
 
 class MeshObject(_Strict):

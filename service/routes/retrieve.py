@@ -2,7 +2,8 @@
 
 ``answer`` parses a raw body, runs the pipeline on the app's live index and micro-batcher and
 writes the JSON answer; the FastAPI route serves it (a direct ASGI entry in front of FastAPI
-was measured and taken out: docs/benchmarks/service.md).
+was measured and taken out: docs/benchmarks/service.md). The body is JSON or a multipart body
+with file parts (service/bodies.py).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from fastapi import APIRouter, Request, Response
 from pydantic import ValidationError
 from pydantic_core import to_json
 
-from service import query
+from service import bodies, query
 from service.errors import (
+    InvalidInputError,
     InvalidRequestError,
     MalformedJsonError,
 )
@@ -34,8 +36,8 @@ PATH = "/retrieve"
 PAUSE_GC_FROM_BYTES = 1 << 20
 
 
-def parse_request(raw: bytes) -> RetrieveRequest:
-    """Returns the validated request of a raw body (read as JSON, whatever its content-type).
+def parse_request(raw: bytes, field: str = "body") -> RetrieveRequest:
+    """Returns the validated request of a raw JSON body (``field``: what JSON errors name).
 
     A body of PAUSE_GC_FROM_BYTES or more (points sent as a JSON list: 100k points are ~3 MB)
     is parsed with the cyclic collector paused. Its parse allocates a few Python objects per
@@ -50,15 +52,15 @@ def parse_request(raw: bytes) -> RetrieveRequest:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
     """
     if len(raw) < PAUSE_GC_FROM_BYTES or not gc.isenabled():
-        return _parse(raw)
+        return _parse(raw, field)
     gc.disable()
     try:
-        return _parse(raw)
+        return _parse(raw, field)
     finally:
         gc.enable()
 
 
-def _parse(raw: bytes) -> RetrieveRequest:
+def _parse(raw: bytes, field: str) -> RetrieveRequest:
     try:
         return RetrieveRequest.model_validate_json(raw)
     except ValidationError as exc:
@@ -68,19 +70,31 @@ def _parse(raw: bytes) -> RetrieveRequest:
     try:
         data = json.loads(raw)
     except UnicodeDecodeError:
-        raise MalformedJsonError(None, "not UTF-8 text") from None
+        raise MalformedJsonError(None, "not UTF-8 text", field) from None
     except json.JSONDecodeError as exc:
-        raise MalformedJsonError(exc.pos, exc.msg) from None
+        raise MalformedJsonError(exc.pos, exc.msg, field) from None
     except RecursionError:
-        raise MalformedJsonError(None, "nested too deeply") from None
+        raise MalformedJsonError(None, "nested too deeply", field) from None
     try:
         return RetrieveRequest.model_validate(data)
     except ValidationError as exc:
         raise InvalidRequestError(exc.errors(include_url=False)) from None
 
 
-async def answer(app, raw: bytes) -> bytes:
-    """Returns the JSON answer to the raw body of a /retrieve request on ``app``.
+def parse_body(raw: bytes, files: dict[str, bytes] | None) -> RetrieveRequest:
+    """Returns the validated request of a JSON body (``files`` None) or of a multipart body's
+    ``request`` part and file parts, the file parts decoded into the request."""
+    request = parse_request(raw, "body" if files is None else bodies.REQUEST_PART)
+    if files is not None:
+        bodies.resolve_files(request, files)
+    elif (field := next(bodies.file_fields(request), None)) is not None:
+        raise InvalidInputError(f"{field}: file parts are read from a multipart/form-data body only", field)
+    return request
+
+
+async def answer(app, raw: bytes, files: dict[str, bytes] | None = None) -> bytes:
+    """Returns the JSON answer to the raw body of a /retrieve request on ``app`` (with
+    ``files``: the ``request`` part and the file parts of a multipart body).
 
     The answer is written by pydantic-core from the plain dicts ``retrieve`` returns (of the
     RetrieveResponse shape, which tests/service/test_retrieve.py validates).
@@ -90,7 +104,8 @@ async def answer(app, raw: bytes) -> bytes:
     """
     # a large body (points as a JSON list) takes most of a second to parse: off the loop; the
     # parse still holds the GIL while it builds the lists (docs/benchmarks/service.md, F7)
-    request = parse_request(raw) if len(raw) < PAUSE_GC_FROM_BYTES else await asyncio.to_thread(parse_request, raw)
+    size = len(raw) + sum(len(f) for f in (files or {}).values())
+    request = parse_body(raw, files) if size < PAUSE_GC_FROM_BYTES else await asyncio.to_thread(parse_body, raw, files)
     settings: Settings = app.state.settings
     serving = current_serving(app)
     response = await query.retrieve(request, serving, app.state.batcher.embed,
@@ -106,20 +121,38 @@ async def answer(app, raw: bytes) -> bytes:
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/RetrieveRequest"}}},
+            "content": {
+                bodies.JSON: {"schema": {"$ref": "#/components/schemas/RetrieveRequest"}},
+                bodies.MULTIPART: {"schema": {
+                    "type": "object",
+                    "required": [bodies.REQUEST_PART],
+                    "properties": {bodies.REQUEST_PART: {"$ref": "#/components/schemas/RetrieveRequest"}},
+                    "additionalProperties": {"type": "string", "format": "binary",
+                                             "description": "a file part named by a {'file': name} of the "
+                                             "request: PLY, NPY or raw little-endian float32"},
+                }},
+            },
         }
     },
     responses={
+        400: {"model": ErrorResponse, "description": "a gzip or multipart body that cannot be decoded"},
         413: {"model": ErrorResponse, "description": "body larger than CADRET_MAX_BODY_BYTES"},
         422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
+        415: {"model": ErrorResponse, "description": "a content-type or content-encoding not read here "
+              "(the error's details list the accepted ones)"},
         503: {"model": ErrorResponse, "description": "no index loaded yet"},
     },
 )
 async def retrieve(request: Request) -> Response:
     """Embeds every object (a voxel grid with its scale, or points with an oriented box) and
-    returns its most similar CADs; the body is a RetrieveRequest (read as JSON whatever its
-    content-type, so the route reads it itself)."""
-    return Response(await answer(request.app, await request.body()), media_type="application/json")
+    returns its most similar CADs; the body is a RetrieveRequest as JSON, or a multipart body
+    of a `request` part and the file parts it names (the route reads it itself)."""
+    form = bodies.body_form(request.headers.get("content-type"))
+    if form == bodies.MULTIPART:
+        raw, files = await bodies.read_multipart(request, request.app.state.settings.max_body_bytes)
+    else:
+        raw, files = await request.body(), None
+    return Response(await answer(request.app, raw, files), media_type="application/json")
 
 
 def request_schemas() -> dict[str, dict]:

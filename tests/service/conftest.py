@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import base64
 import shutil
+import socket
+import threading
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -131,13 +135,48 @@ def voxel_center_points(occupancy: np.ndarray, extents, rotation, center) -> np.
     return centers @ np.asarray(rotation).T + np.asarray(center)
 
 
+@contextmanager
+def running_server(settings, timeout: float = 60.0):
+    """Runs the app of ``settings`` under a real uvicorn server in a thread, on a free port;
+    yields its base URL once /health/ready answers 200, and stops it on exit."""
+    import httpx
+    import uvicorn
+
+    from service.app import create_app
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + timeout
+    try:
+        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+            while True:
+                try:
+                    if http.get(base + "/health/ready").status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.time() > deadline or not thread.is_alive():
+                    raise AssertionError("uvicorn did not become ready")
+                time.sleep(0.05)
+        yield base
+    finally:
+        server.should_exit = True
+        thread.join(10)
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """The request helpers above, as a fixture (test modules cannot import conftest)."""
     from types import SimpleNamespace
 
     return SimpleNamespace(
-        cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points
+        cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points,
+        running_server=running_server,
     )
 
 

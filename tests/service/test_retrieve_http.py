@@ -1,5 +1,5 @@
 """POST /retrieve's HTTP entry (service/routes/retrieve.py): the body documented in OpenAPI,
-JSON 500s counted under the route, body parsing."""
+JSON 500s counted under the route, JSON body parsing (other body forms: test_bodies.py)."""
 
 from __future__ import annotations
 
@@ -60,13 +60,15 @@ def test_bodies_that_are_not_json(client, body, message):
     assert error["message"].startswith(message)
 
 
-def test_body_is_read_as_json_whatever_its_content_type(client, cad_db, db_ids, helpers):
+def test_a_body_without_content_type_is_read_as_json_and_text_is_415(client, cad_db, db_ids, helpers):
     import json
 
     vox = helpers.cad_voxels(cad_db, db_ids[1])
     body = json.dumps({"objects": [helpers.packed_object(vox.occupancy, vox.scale)]})
-    r = client.post("/retrieve", content=body, headers={"content-type": "text/plain"})
+    r = client.post("/retrieve", content=body)
     assert r.status_code == 200 and r.json()["results"][0]["matches"][0]["cad_id"] == db_ids[1]
+    r = client.post("/retrieve", content=body, headers={"content-type": "text/plain"})
+    assert r.status_code == 415 and r.json()["error"]["field"] == "content-type"  # tests/service/test_bodies.py
 
 
 def test_nan_literal_is_a_field_error_not_a_json_error(client, cad_db, db_ids, helpers):
