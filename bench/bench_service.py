@@ -3,13 +3,16 @@
 Usage::
 
     nice .venv/bin/python bench/bench_service.py [--work DIR] [--count 3049] [--requests 200]
+        [--latency-only]
 
 Prints:
 - database generation time (synth.cads, once);
 - cold start: `cadret serve` process start -> /health/ready with empty caches
   (voxelise + embed + index + persist), and warm start with the caches and index on disk;
 - /retrieve latency p50/p99 over real HTTP for one voxel object (bit-packed) and for one
-  points + box object with 100k points (float32 base64 and JSON list);
+  points + box object with 100k points: float32 base64 in JSON and a multipart body with the
+  points as an NPY file part (the two alternating request by request, so both see the same
+  host speed), then as a JSON list;
 - throughput with 16 concurrent clients as a share of the raw batched encoder throughput
   measured in the same run: embed_numpy at batch 64 in six set-ups (the eager encoder, the
   service's frozen + optimised graph, or the frozen graph without optimize_for_inference;
@@ -31,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import io
 import json
 import os
 import shutil
@@ -91,6 +95,8 @@ def main() -> int:
                     help="comma-separated objects per /retrieve call for the throughput runs")
     ap.add_argument("--rounds", type=int, default=3,
                     help="throughput rounds (every load, each between two raw measurements); medians are printed")
+    ap.add_argument("--latency-only", action="store_true",
+                    help="keep an existing --work cache, skip the start timings and the throughput runs")
     ap.add_argument("--warm-only", type=int, default=0, metavar="N",
                     help="only time N warm starts on an existing --work cache (median)")
     args = ap.parse_args()
@@ -115,7 +121,7 @@ def main() -> int:
         generate_database(db, count=args.count, seed=0, workers=2, force=True)
         print(f"database generation ({args.count} CADs, 2 workers): {time.perf_counter() - t:.1f} s")
     cache = work / "cache"
-    if not args.warm_only:
+    if not (args.warm_only or args.latency_only):
         shutil.rmtree(cache, ignore_errors=True)
     env = dict(os.environ)
     env.update(
@@ -135,11 +141,12 @@ def main() -> int:
         print(f"warm start (index on disk), median of {len(times)}: {np.median(times):.2f} s "
               f"(all: {', '.join(f'{t:.2f}' for t in times)})")
         return 0
-    proc, cold = start_server(env, port, work / "cold.log")
-    stop_server(proc)
-    print(f"cold start ({args.count} CADs, empty caches): {cold:.1f} s")
+    if not args.latency_only:
+        proc, cold = start_server(env, port, work / "cold.log")
+        stop_server(proc)
+        print(f"cold start ({args.count} CADs, empty caches): {cold:.1f} s")
     proc, warm = start_server(env, port, work / "warm.log")
-    print(f"warm start (index on disk): {warm:.2f} s")
+    print(f"{'start' if args.latency_only else 'warm start (index on disk)'}: {warm:.2f} s")
     base = f"http://127.0.0.1:{port}"
 
     try:
@@ -154,6 +161,12 @@ def main() -> int:
         box_json = {"center": box.center.tolist(), "extents": box.extents.tolist(), "rotation": {"yaw": 0.4, "up": "z"}}
         points_b64 = {"objects": [{"points": {"base64": base64.b64encode(pts.tobytes()).decode()}, "box": box_json}]}
         points_list = {"objects": [{"points": pts.astype(float).round(5).tolist(), "box": box_json}]}
+        npy = io.BytesIO()
+        np.save(npy, pts, allow_pickle=False)
+        # the multipart body, encoded once as the JSON bodies are: a `request` part and the NPY part
+        multipart = httpx.Request("POST", f"{base}/retrieve", files={"scan": ("scan.npy", npy.getvalue())},
+                                  data={"request": json.dumps({"objects": [{"points": {"file": "scan"}, "box": box_json}]})})
+        points_npy = (multipart.read(), {"content-type": multipart.headers["content-type"]})
 
         with httpx.Client(base_url=base, timeout=60) as http:
             for body in (voxel_body, points_b64):  # warm-up
@@ -162,23 +175,38 @@ def main() -> int:
                     raise RuntimeError(r.text)
 
             def timed(body, n):
-                payload = encoded(body)
-                out = []
+                return alternating({"body": body}, n)["body"]
+
+            def alternating(bodies: dict, n: int) -> dict[str, list[float]]:
+                """Times n requests of each body (a dict, or (bytes, headers)), one of each in turn."""
+                payloads = {k: b if isinstance(b, tuple) else (encoded(b), JSON_HEADERS) for k, b in bodies.items()}
+                out = {k: [] for k in payloads}
                 for _ in range(n):
-                    t = time.perf_counter()
-                    r = http.post("/retrieve", content=payload, headers=JSON_HEADERS)
-                    out.append(time.perf_counter() - t)
-                    if r.status_code != 200:
-                        raise RuntimeError(r.text)
+                    for k, (payload, headers) in payloads.items():
+                        t = time.perf_counter()
+                        r = http.post("/retrieve", content=payload, headers=headers)
+                        out[k].append(time.perf_counter() - t)
+                        if r.status_code != 200:
+                            raise RuntimeError(r.text)
                 return out
 
             p50, p99 = percentiles(timed(voxel_body, args.requests))
             print(f"/retrieve 1 voxel object: p50 {p50:.1f} ms, p99 {p99:.1f} ms ({args.requests} requests)")
             n_pts = max(20, args.requests // 4)
-            p50, p99 = percentiles(timed(points_b64, n_pts))
-            print(f"/retrieve points+box 100k points (float32 base64): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({n_pts})")
+            if http.post("/retrieve", content=points_npy[0], headers=points_npy[1]).status_code != 200:
+                raise RuntimeError("the multipart body was refused")
+            forms = alternating({"float32 base64 in JSON": points_b64, "multipart NPY part": points_npy}, n_pts)
+            for form, times in forms.items():
+                p50, p99 = percentiles(times)
+                size = len(points_npy[0]) if "multipart" in form else len(encoded(points_b64))
+                print(f"/retrieve points+box 100k points ({form}, {size / 1e6:.2f} MB): p50 {p50:.1f} ms, "
+                      f"p99 {p99:.1f} ms ({n_pts}, alternating)")
+            ratio = np.median(forms["float32 base64 in JSON"]) / np.median(forms["multipart NPY part"])
+            print(f"base64 JSON / multipart NPY p50: {ratio:.2f}x")
             p50, p99 = percentiles(timed(points_list, max(10, n_pts // 2)))
             print(f"/retrieve points+box 100k points (JSON list): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({max(10, n_pts // 2)})")
+            if args.latency_only:
+                return 0
 
         # throughput: 16 concurrent clients, N voxel objects per request
         def throughput(per_request: int) -> tuple[float, str]:

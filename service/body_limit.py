@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import zlib
 
-from service.errors import error_json
+from service.errors import ServiceError, error_json
 
 ENCODINGS = ("gzip",)
 _IDENTITY = ("", "identity")
@@ -144,8 +144,16 @@ class _Gunzip:
         return b"".join(pieces)
 
 
-class _BodyRefused(Exception):
-    """Raised into the app by ``receive`` once the body is refused (too large, not decodable)."""
+class _BodyRefused(ServiceError):
+    """Raised into the app by ``receive`` once the body is refused (too large, not decodable).
+    A ServiceError, so the app answers it as a client mistake (not a logged 500); the
+    middleware then sends its own answer in place of the app's."""
+
+    status = 400
+    code = "body_refused"
+
+    def __init__(self) -> None:
+        super().__init__("request body refused")
 
 
 class _BodyTooLarge(Exception):

@@ -9,6 +9,7 @@ import base64
 import gzip
 import io
 import json
+import logging
 import resource
 import shutil
 import zlib
@@ -178,9 +179,11 @@ def test_an_encoding_other_than_gzip_is_415(http):
 
 @pytest.mark.parametrize("blob", [b"not gzip at all", gzip.compress(b'{"objects": []}')[:-9], b""],
                          ids=["not-gzip", "truncated", "empty"])
-def test_a_broken_gzip_stream_is_400(http, blob):
-    r = http.post("/retrieve", content=blob, headers={"content-type": "application/json", "content-encoding": "gzip"})
+def test_a_broken_gzip_stream_is_400(http, blob, caplog):
+    with caplog.at_level(logging.WARNING, logger="cadret.service"):
+        r = http.post("/retrieve", content=blob, headers={"content-type": "application/json", "content-encoding": "gzip"})
     _error(r, 400, "malformed_body", "body")
+    assert not [rec for rec in caplog.records if rec.name == "cadret.service"]  # a client mistake, not a logged failure
 
 
 def _truncated_ply(tmp_path, points) -> bytes:
