@@ -137,9 +137,9 @@ async def answer(app, raw: bytes, files: dict[str, bytes] | None = None) -> byte
     responses={
         400: {"model": ErrorResponse, "description": "a gzip or multipart body that cannot be decoded"},
         413: {"model": ErrorResponse, "description": "body larger than CADRET_MAX_BODY_BYTES"},
-        422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
         415: {"model": ErrorResponse, "description": "a content-type or content-encoding not read here "
               "(the error's details list the accepted ones)"},
+        422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
         503: {"model": ErrorResponse, "description": "no index loaded yet"},
     },
 )
