@@ -9,6 +9,7 @@ header. A broken gzip stream is a 400, an encoding other than gzip a 415.
 
 from __future__ import annotations
 
+import asyncio
 import zlib
 
 from service.errors import ServiceError, error_json
@@ -61,7 +62,8 @@ class BodyLimitMiddleware:
                     raise _BodyRefused
                 if gunzip is not None:
                     try:
-                        body = gunzip.feed(body, final=not message.get("more_body", False))
+                        # off the event loop: zlib releases the GIL, and a piece may expand to the limit
+                        body = await asyncio.to_thread(gunzip.feed, body, not message.get("more_body", False))
                     except _BodyTooLarge:
                         failure = self._too_large(decoded=True)
                         raise _BodyRefused from None
