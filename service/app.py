@@ -22,7 +22,7 @@ from fastapi import FastAPI
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
-from service.errors import register_error_handlers
+from service.errors import drop_fastapi_validation_error, register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager
 from service.routes import ROUTERS
@@ -148,6 +148,7 @@ class ServiceApp(FastAPI):
         if self.openapi_schema is None:
             schema = super().openapi()  # sets self.openapi_schema
             schema.setdefault("components", {}).setdefault("schemas", {}).update(request_schemas())
+            drop_fastapi_validation_error(schema)
         return self.openapi_schema
 
 

@@ -1,8 +1,9 @@
 """The service's domain exceptions with their HTTP statuses, and the JSON error body.
 
-Errors are JSON ``{"error": {"status", "code", "message", "field"}}`` where ``field`` names
-the request field at fault in the form ``objects[0].box.extents``. Client mistakes are 4xx;
-a 5xx only ever means a fault of the service.
+Errors are JSON ``{"error": {"status", "code", "message", "field", "details"}}`` where ``field``
+names the request field at fault in the form ``objects[0].box.extents`` (``details``: every
+problem, when a body has several). Client mistakes are 4xx; a 5xx only ever means a fault of
+the service (or 503: no index yet). ``error_responses`` declares them in the OpenAPI document.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from geometry import MeshLoadError
 from index.store import IndexCorruptError, IndexMismatchError
+from service.schemas import ErrorResponse
 
 log = logging.getLogger("cadret.service")
 
@@ -133,6 +135,49 @@ def format_loc(loc: tuple | list) -> str:
         else:
             parts.append(("." if parts else "") + str(item))
     return "".join(parts) or "body"
+
+
+# what each error status means, for the OpenAPI document (a route may say more)
+ERROR_DESCRIPTIONS = {
+    401: "missing or wrong bearer token",
+    403: "admin endpoints disabled (CADRET_ADMIN_TOKEN not set)",
+    404: "no such resource",
+    409: "a rebuild job is already running",
+    413: "request body larger than CADRET_MAX_BODY_BYTES",
+    422: "the body is not JSON, or not a valid request (the error names the field)",
+    500: "a fault of the service (logged; no internals in the body)",
+    503: "no index loaded yet (starting, building, or startup failed)",
+}
+
+
+def error_responses(*statuses: int, descriptions: dict[int, str] | None = None) -> dict[int, dict]:
+    """Returns a route's ``responses=``: the error body for each status it can answer, and 500.
+
+    tests/service/test_openapi.py drives every route with bad requests and checks that the
+    statuses answered are exactly the ones declared here."""
+    notes = {**ERROR_DESCRIPTIONS, **(descriptions or {})}
+    out: dict[int, dict] = {}
+    for status in sorted({*statuses, 500}):
+        out[status] = {"model": ErrorResponse, "description": notes[status]}
+        if status == 401:
+            out[status]["headers"] = {"WWW-Authenticate": {"description": "Bearer", "schema": {"type": "string"}}}
+    return out
+
+
+def drop_fastapi_validation_error(doc: dict) -> dict:
+    """Removes the 422 ``HTTPValidationError`` FastAPI adds to every route with parameters.
+
+    The service never answers that shape (register_error_handlers turns validation errors into
+    the error body), and a route that can answer 422 declares it with ``error_responses``."""
+    for operations in doc.get("paths", {}).values():
+        for operation in operations.values():
+            response = operation.get("responses", {}).get("422", {})
+            if "HTTPValidationError" in str(response.get("content", "")):
+                del operation["responses"]["422"]
+    schemas = doc.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(name, None)
+    return doc
 
 
 def error_json(status: int, code: str, message: str, field: str | None = None, **extra) -> JSONResponse:

@@ -7,8 +7,10 @@ answered with the same 422 error shape, naming the field.
 
 from __future__ import annotations
 
+import base64
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
 
 from index.rerank import RERANK
@@ -25,6 +27,32 @@ HARD_MAX_RERANK = 1000
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+def _examples(*examples: dict, strict: bool = True) -> ConfigDict:
+    """Returns a model config carrying OpenAPI ``examples`` (tests/service/test_openapi.py
+    validates each against its model and sends the request ones to a real service)."""
+    return ConfigDict(json_schema_extra={"examples": list(examples)}, **({"extra": "forbid"} if strict else {}))
+
+
+def _packed_example() -> str:
+    """Base64 of the bit-packed 32^3 grid of a solid block (a real `packed` value, 4,096 bytes)."""
+    grid = np.zeros((32, 32, 32), dtype=bool)
+    grid[6:26, 2:30, 8:24] = True
+    return base64.b64encode(np.packbits(grid.reshape(-1)).tobytes()).decode()
+
+
+def _float32_example(rows: list[list[float]]) -> str:
+    return base64.b64encode(np.asarray(rows, dtype="<f4").tobytes()).decode()
+
+
+# example values shared by several models' examples
+# 27 points around the centre of _EX_BOX (a crop needs CADRET_MIN_POINTS = 20)
+_EX_POINTS = [[round(0.2 + dx, 2), round(0.2 + dy, 2), round(0.4 + dz, 2)]
+              for dx in (-0.1, 0.0, 0.1) for dy in (-0.1, 0.0, 0.1) for dz in (-0.2, 0.0, 0.2)]
+_EX_BOX = {"center": [0.2, 0.2, 0.4], "size": [0.5, 0.45, 0.85], "heading": 0.3, "up": "z"}
+_EX_TRANSFORM = [[0.9553, 0.0, 0.2557, 0.2051], [0.2955, 0.0, -0.8267, 0.1835],
+                 [0.0, 1.1486, 0.0, 0.3885], [0.0, 0.0, 0.0, 1.0]]
 
 
 def _key_discriminator(*keys: str):
@@ -58,17 +86,23 @@ def _list_or_base64(value) -> str | None:
 class DenseVoxels(_Strict):
     """A dense grid: nested lists [x][y][z] of 0/1 (or booleans), R x R x R."""
 
+    model_config = _examples({"dense": [[[0, 0], [0, 1]], [[1, 1], [0, 1]]]})  # 2^3 for brevity; R^3 served
+
     dense: list[list[list[int]]] = Field(description="occupancy indexed [x][y][z], values 0 or 1")
 
 
 class SparseVoxels(_Strict):
     """The occupied voxels as integer [i, j, k] triples (x, y, z), each in [0, R)."""
 
+    model_config = _examples({"indices": [[10, 4, 12], [10, 5, 12], [11, 5, 12], [11, 6, 13]]})
+
     indices: list[Annotated[list[int], Field(min_length=3, max_length=3)]]
 
 
 class PackedVoxels(_Strict):
     """Base64 of ``np.packbits`` of the C-order [x, y, z] bool grid (R^3 / 8 bytes)."""
+
+    model_config = _examples({"packed": _packed_example()})
 
     packed: str
 
@@ -79,6 +113,13 @@ class VoxelObject(_Strict):
     Without ``box`` the match transforms place the CAD in the grid's own frame: the box
     centred at the origin with extents ``scale`` (unit diagonal) and no rotation.
     """
+
+    model_config = _examples(
+        {"voxels": {"indices": [[10, 4, 12], [10, 5, 12], [11, 5, 12], [11, 6, 13]]}, "resolution": 32,
+         "scale": [0.55, 0.65, 0.52]},
+        {"voxels": {"packed": _packed_example()}, "resolution": 32,
+         "box": {"center": [1.2, 0.4, 2.0], "extents": [0.6, 0.9, 0.5], "rotation": {"yaw": 1.1, "up": "y"}}},
+    )
 
     voxels: Annotated[
         Annotated[DenseVoxels, Tag("dense")]
@@ -97,22 +138,33 @@ class VoxelObject(_Strict):
 
 # ------------------------------------------------------------------ boxes
 class QuaternionRotation(_Strict):
+    model_config = _examples({"quaternion": [0.9888, 0.0, 0.1494, 0.0]})
+
     quaternion: Quat = Field(description="unit quaternion [w, x, y, z] (normalised here)")
 
 
 class MatrixRotation(_Strict):
+    model_config = _examples({"matrix": [[0.955336489, 0.0, 0.295520207], [0.0, 1.0, 0.0], [-0.295520207, 0.0, 0.955336489]]})
+
     matrix: Annotated[list[Vec3], Field(min_length=3, max_length=3)] = Field(
         description="3x3 rotation, columns = box axes in world coordinates"
     )
 
 
 class YawRotation(_Strict):
+    model_config = _examples({"yaw": 0.3, "up": "z"}, {"yaw": -1.2, "up": "y"})
+
     yaw: float = Field(description="radians, right-handed about the world up axis")
     up: Literal["y", "z"] = Field("y", description="world up axis (box +Y maps onto it)")
 
 
 class Box(_Strict):
     """An oriented box in world coordinates: centre, full extents and rotation."""
+
+    model_config = _examples(
+        {"center": [0.2, 0.2, 0.4], "extents": [0.5, 0.85, 0.45], "rotation": {"yaw": 0.3, "up": "z"}},
+        {"center": [1.2, 0.4, 2.0], "extents": [0.6, 0.9, 0.5], "rotation": {"quaternion": [0.9888, 0.0, 0.1494, 0.0]}},
+    )
 
     center: Vec3
     extents: Vec3 = Field(description="full extents (not half), all > 0")
@@ -127,6 +179,9 @@ class Box(_Strict):
 
 
 class Scan2CADTrs(_Strict):
+    model_config = _examples({"translation": [1.92, 3.05, 0.41], "rotation": [0.6992, 0.6992, 0.1057, 0.1057],
+                              "scale": [0.81, 0.95, 0.74]})
+
     translation: Vec3
     rotation: Quat = Field(description="quaternion [w, x, y, z] (normalised here)")
     scale: Vec3 = Field(description="per-axis scale of the CAD, all > 0")
@@ -136,6 +191,12 @@ class Scan2CADBox(_Strict):
     """A Scan2CAD alignment: the box ``T R S (center + bbox * [-1, 1]^3)`` of a CAD placed by
     its ``trs`` (the CAD frame: +Y up, -Z front), as in full_annotations.json."""
 
+    model_config = _examples({
+        "trs": {"translation": [1.92, 3.05, 0.41], "rotation": [0.6992, 0.6992, 0.1057, 0.1057],
+                "scale": [0.81, 0.95, 0.74]},
+        "bbox": [0.31, 0.45, 0.29], "center": [0.0, 0.01, -0.02],
+    })
+
     trs: Scan2CADTrs
     bbox: Vec3 = Field(description="half extents of the CAD box in the CAD frame")
     center: Vec3 = Field(description="centre of the CAD box in the CAD frame")
@@ -144,6 +205,8 @@ class Scan2CADBox(_Strict):
 class WorldAxisBox(_Strict):
     """A detector-style box (VoteNet, ScanNet tools): sizes along the world axes at heading 0,
     turned by ``heading`` radians about the world up axis."""
+
+    model_config = _examples(_EX_BOX)
 
     center: Vec3
     size: Vec3 = Field(description="[dx, dy, dz] full sizes along the world x, y, z axes at heading 0")
@@ -160,6 +223,8 @@ AnyBox = Annotated[
 class Base64Points(_Strict):
     """Points as base64 of little-endian float32 x, y, z triples (12 bytes per point)."""
 
+    model_config = _examples({"base64": _float32_example(_EX_POINTS)})
+
     base64: str
 
 
@@ -169,6 +234,12 @@ class PointsObject(_Strict):
     The service crops the points to the box (+2 voxels of padding) and voxelises them with
     the same code as training.
     """
+
+    model_config = _examples(
+        {"points": _EX_POINTS, "box": _EX_BOX},
+        {"points": {"base64": _float32_example(_EX_POINTS)},
+         "box": {"center": [0.2, 0.2, 0.4], "extents": [0.5, 0.85, 0.45], "rotation": {"yaw": 0.3, "up": "z"}}},
+    )
 
     points: Annotated[
         Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")],
@@ -185,10 +256,23 @@ class PointsObject(_Strict):
 class Base64Faces(_Strict):
     """Triangles as base64 of little-endian int32 vertex-index triples (12 bytes per face)."""
 
+    model_config = _examples({"base64": base64.b64encode(np.asarray([[0, 1, 2], [0, 2, 3]], "<i4").tobytes()).decode()})
+
     base64: str
 
 
+# a tetrahedron inside _EX_BOX
+_EX_MESH = {"vertices": [[0.0, 0.0, 0.0], [0.45, 0.05, 0.02], [0.1, 0.4, 0.05], [0.2, 0.2, 0.8]],
+            "faces": [[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]}
+
+
 class MeshBody(_Strict):
+    model_config = _examples(
+        _EX_MESH,
+        {"vertices": {"base64": _float32_example(_EX_MESH["vertices"])},
+         "faces": {"base64": base64.b64encode(np.asarray(_EX_MESH["faces"], "<i4").tobytes()).decode()}},
+    )
+
     vertices: Annotated[
         Annotated[list[Vec3], Tag("list")] | Annotated[Base64Points, Tag("base64")],
         Discriminator(_list_or_base64, custom_error_type="points_kind",
@@ -207,6 +291,8 @@ class MeshObject(_Strict):
     surface is sampled in the box at the density of the training crops, so the grid looks like
     what the encoder was trained on; sparse point clouds give sparser grids."""
 
+    model_config = _examples({"mesh": _EX_MESH, "box": _EX_BOX})
+
     mesh: MeshBody
     box: AnyBox = Field(description="the object's box (any box form)")
 
@@ -219,8 +305,7 @@ class RetrieveRequest(_Strict):
     """A batch of scanned objects to match against the CAD index."""
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"objects": [{"points": [[0.1, 0.2, 0.0], [0.3, 0.1, 0.4], [0.2, 0.35, 0.8]],
-                      "box": {"center": [0.2, 0.2, 0.4], "size": [0.5, 0.45, 0.85], "heading": 0.3, "up": "z"}}],
+        {"objects": [{"points": _EX_POINTS, "box": _EX_BOX}],
          "top_k": 5, "heading_search": 4, "rerank": 200, "min_score": 0.0},
         {"objects": [{"voxels": {"indices": [[10, 4, 12], [10, 5, 12], [11, 5, 12]]}, "scale": [0.55, 0.65, 0.52]}],
          "top_k": 3, "categories": ["chair"], "heading_search": 1, "rerank": 0},
@@ -272,7 +357,14 @@ class RetrieveRequest(_Strict):
 
 
 # ------------------------------------------------------------------ response
+_EX_MATCH = {"cad_id": "03001627/6fd5a3b1c2e04f7d8a9b0c1d2e3f4a5b", "synset": "03001627", "category": "chair",
+             "score": 0.41, "similarity": 0.86, "geometry": 0.36, "heading_turns": 2, "rank": 1,
+             "transform": _EX_TRANSFORM}
+
+
 class Match(BaseModel):
+    model_config = _examples(_EX_MATCH, strict=False)
+
     cad_id: str = Field(description="'<synset>/<model_id>'")
     synset: str
     category: str
@@ -297,6 +389,8 @@ class Match(BaseModel):
 
 
 class ObjectResult(BaseModel):
+    model_config = _examples({"matches": [_EX_MATCH], "confidence": 0.79, "warnings": []}, strict=False)
+
     matches: list[Match]
     confidence: float = Field(
         description="how likely the top match is right, in [0, 1], calibrated on the validation "
@@ -306,11 +400,24 @@ class ObjectResult(BaseModel):
 
 
 class RetrieveResponse(BaseModel):
+    model_config = _examples({
+        "index_version": "20261221T124012345678Z-1a2b3c4d",
+        "results": [{"matches": [_EX_MATCH], "confidence": 0.79, "warnings": []}],
+    }, strict=False)
+
     index_version: str = Field(description="the index version that answered every object")
     results: list[ObjectResult]
 
 
 class IndexInfo(BaseModel):
+    model_config = _examples({
+        "version": "20261221T124012345678Z-1a2b3c4d", "count": 3049, "dimension": 128, "index_type": "flat",
+        "categories": {"03001627": {"name": "chair", "count": 412}, "04379243": {"name": "table", "count": 398}},
+        "checkpoint": {"content_hash": "77db4172...", "trained": True, "record": {"epochs": 8}},
+        "catalog": {"content_hash": "c0ffee12..."}, "build_time": "2026-12-21T12:40:12Z",
+        "build_seconds": 212.4, "resolution": 32, "padding": 2, "skipped": [], "pid": 4242,
+    }, strict=False)
+
     version: str
     count: int
     dimension: int
@@ -328,12 +435,24 @@ class IndexInfo(BaseModel):
 
 
 class RebuildRequest(_Strict):
+    model_config = _examples({"cad_root": "/data/cads-2026-12", "checkpoint": "/data/checkpoints/default",
+                              "index_type": "hnsw"}, {})
+
     cad_root: str | None = Field(None, description="new CAD folder, under CADRET_ALLOWED_ROOTS")
     checkpoint: str | None = Field(None, description="new checkpoint folder, under CADRET_ALLOWED_ROOTS")
     index_type: Literal["flat", "hnsw", "ivf"] | None = None
 
 
 class JobInfo(BaseModel):
+    model_config = _examples(
+        {"id": "3f2b9c1e", "status": "running", "stage": "embedding", "done": 1024, "total": 3049,
+         "error": None, "version": None, "created": "2026-12-21T13:02:11Z", "finished": None},
+        {"id": "3f2b9c1e", "status": "succeeded", "stage": "done", "done": 3049, "total": 3049, "error": None,
+         "version": "20261221T130544000000Z-5e6f7a8b", "created": "2026-12-21T13:02:11Z",
+         "finished": "2026-12-21T13:05:44Z"},
+        strict=False,
+    )
+
     id: str
     status: Literal["queued", "running", "succeeded", "failed"]
     stage: str
@@ -345,12 +464,78 @@ class JobInfo(BaseModel):
     finished: str | None = None
 
 
-class ErrorBody(BaseModel):
+class ErrorDetail(_Strict):
+    """One problem of a request that has several."""
+
+    model_config = _examples({"field": "objects[0].box.extents", "message": "List should have at least 3 items"})
+
+    field: str
+    message: str
+
+
+_EX_ERROR = {"status": 422, "code": "invalid_request", "message": "objects[0].box.extents: List should have at "
+             "least 3 items after validation, not 2", "field": "objects[0].box.extents",
+             "details": [{"field": "objects[0].box.extents", "message": "List should have at least 3 items "
+                          "after validation, not 2"}]}
+
+
+class ErrorBody(_Strict):
+    """What went wrong (service/errors.py): the status again, a stable code, a message naming the
+    field, the field, and per-field details when the body has several problems."""
+
+    model_config = _examples(
+        _EX_ERROR, {"status": 404, "code": "not_found", "message": "no CAD 03001627/nothing in index "
+                    "20261221T124012345678Z-1a2b3c4d", "field": "cad_id"},
+    )
+
     status: int
-    code: str
+    code: str = Field(description="stable machine-readable code, e.g. invalid_request, not_found, not_ready")
     message: str
     field: str | None = Field(None, description="the request field at fault, e.g. 'objects[0].box.extents'")
+    details: list[ErrorDetail] | None = Field(None, description="every problem found, for request bodies")
 
 
-class ErrorResponse(BaseModel):
+class ErrorResponse(_Strict):
+    """The body of every 4xx and 5xx answer."""
+
+    model_config = _examples({"error": _EX_ERROR})
+
     error: ErrorBody
+
+
+class CadInfo(_Strict):
+    """One indexed CAD: its category and the bounding box of its normalised mesh."""
+
+    model_config = _examples({
+        "cad_id": "03001627/6fd5a3b1c2e04f7d8a9b0c1d2e3f4a5b", "synset": "03001627",
+        "model_id": "6fd5a3b1c2e04f7d8a9b0c1d2e3f4a5b", "category": "chair", "center": [0.0, 0.01, -0.02],
+        "extents": [0.5, 0.74, 0.52], "mesh": "/cads/03001627/6fd5a3b1c2e04f7d8a9b0c1d2e3f4a5b/mesh",
+        "index_version": "20261221T124012345678Z-1a2b3c4d",
+    })
+
+    cad_id: str
+    synset: str
+    model_id: str
+    category: str
+    center: list[float] = Field(description="centre of the mesh's bounding box (CAD frame: +Y up, -Z front)")
+    extents: list[float] = Field(description="full extents of the mesh's bounding box")
+    mesh: str = Field(description="where to download the mesh (OBJ)")
+    index_version: str
+
+
+class LiveInfo(_Strict):
+    model_config = _examples({"status": "live", "pid": 4242})
+
+    status: Literal["live"]
+    pid: int
+
+
+class ReadyInfo(_Strict):
+    model_config = _examples({"status": "ready", "index_version": "20261221T124012345678Z-1a2b3c4d",
+                              "count": 3049, "checkpoint_trained": True, "pid": 4242})
+
+    status: Literal["ready"]
+    index_version: str
+    count: int
+    checkpoint_trained: bool
+    pid: int = Field(description="the server process that answered (CADRET_PROCESSES > 1)")

@@ -7,8 +7,9 @@ import os
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
-from service.errors import NotFoundError
+from service.errors import NotFoundError, error_responses
 from service.routes.deps import ServingDep
+from service.schemas import CadInfo
 
 router = APIRouter(tags=["cads"])
 
@@ -20,7 +21,11 @@ def _record(serving, synset: str, model_id: str):
         raise NotFoundError(f"no CAD {synset}/{model_id} in index {serving.version}", "cad_id") from None
 
 
-@router.get("/cads/{synset}/{model_id}", summary="metadata of one indexed CAD")
+_CAD_ERRORS = error_responses(404, 503, descriptions={404: "no CAD of that id in the live index"})
+
+
+@router.get("/cads/{synset}/{model_id}", response_model=CadInfo, summary="metadata of one indexed CAD",
+            responses=_CAD_ERRORS)
 async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
     rec = _record(serving, synset, model_id)
     return {
@@ -39,6 +44,10 @@ async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
     "/cads/{synset}/{model_id}/mesh",
     summary="the CAD's mesh file (OBJ, normalised ShapeNet frame)",
     response_class=FileResponse,
+    responses={200: {"content": {"model/obj": {"schema": {"type": "string"},
+                                               "example": "v -0.25 -0.37 0.26\nv 0.25 -0.37 0.26\nv 0.0 0.37 -0.24\n"
+                                                          "f 1 2 3\n"}}},
+               **error_responses(404, 503, descriptions={404: "no CAD of that id, or its mesh file is gone"})},
 )
 async def cad_mesh(synset: str, model_id: str, serving: ServingDep) -> FileResponse:
     rec = _record(serving, synset, model_id)

@@ -7,12 +7,13 @@ import os
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 
-from service.errors import error_json
+from service.errors import error_json, error_responses
+from service.schemas import LiveInfo, ReadyInfo
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health/live", summary="the process is up")
+@router.get("/health/live", response_model=LiveInfo, summary="the process is up", responses=error_responses())
 async def live() -> dict:
     return {"status": "live", "pid": os.getpid()}
 
@@ -20,7 +21,8 @@ async def live() -> dict:
 @router.get(
     "/health/ready",
     summary="ready once an index is loaded (503 before)",
-    responses={503: {"description": "no index yet (starting, building, or startup failed)"}},
+    response_model=ReadyInfo,
+    responses=error_responses(503),
 )
 async def ready(request: Request) -> JSONResponse:
     current = request.app.state.holder.current
@@ -37,7 +39,12 @@ async def ready(request: Request) -> JSONResponse:
     )
 
 
-@router.get("/metrics", summary="Prometheus metrics", response_class=Response)
+@router.get(
+    "/metrics", summary="Prometheus metrics", response_class=Response,
+    responses={200: {"content": {"text/plain": {"schema": {"type": "string"}, "example":
+                                                "# TYPE cadret_index_size gauge\ncadret_index_size 3049.0\n"}}},
+               **error_responses()},
+)
 async def metrics(request: Request) -> Response:
     body, content_type = request.app.state.metrics.render()
     return Response(content=body, media_type=content_type)

@@ -8,19 +8,13 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Request
 from fastapi.responses import JSONResponse
 
-from service.errors import NotReadyError
+from service.errors import NotReadyError, error_responses
 from service.routes.deps import AdminDep, ServingDep, SettingsDep, allowed_path, is_admin
-from service.schemas import ErrorResponse, IndexInfo, JobInfo, RebuildRequest
+from service.schemas import IndexInfo, JobInfo, RebuildRequest
 
 router = APIRouter(tags=["index"])
 
-_ADMIN_ERRORS = {
-    401: {"model": ErrorResponse, "description": "missing or wrong bearer token"},
-    403: {"model": ErrorResponse, "description": "admin disabled (no CADRET_ADMIN_TOKEN) or path not allowed"},
-}
-
-
-@router.get("/index", response_model=IndexInfo, summary="the live index")
+@router.get("/index", response_model=IndexInfo, summary="the live index", responses=error_responses(503))
 async def index_info(serving: ServingDep, settings: SettingsDep,
                      authorization: Annotated[str | None, Header()] = None) -> IndexInfo:
     """The live index; file paths (checkpoint, catalog root, skipped meshes) only with the
@@ -64,8 +58,10 @@ async def index_info(serving: ServingDep, settings: SettingsDep,
     response_model=JobInfo,
     dependencies=[AdminDep],
     summary="start a background rebuild (admin)",
-    responses={**_ADMIN_ERRORS, 409: {"model": ErrorResponse, "description": "a rebuild job is running"},
-               503: {"model": ErrorResponse, "description": "the service is still starting"}},
+    responses=error_responses(401, 403, 409, 413, 422, 503, descriptions={
+        403: "admin disabled (CADRET_ADMIN_TOKEN not set), or a folder outside CADRET_ALLOWED_ROOTS",
+        422: "the body is not JSON or not a RebuildRequest, or a folder that does not exist",
+        503: "the service is still starting, or has no CAD folder and checkpoint yet"}),
 )
 async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest | None = None) -> JSONResponse:
     body = body or RebuildRequest()
@@ -94,7 +90,7 @@ async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest 
     response_model=JobInfo,
     dependencies=[AdminDep],
     summary="status and progress of a rebuild job (admin)",
-    responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse}},
+    responses=error_responses(401, 403, 404, descriptions={404: "no rebuild job of that id"}),
 )
 async def job_status(job_id: str, request: Request) -> dict:
     return request.app.state.jobs.get(job_id).to_json()

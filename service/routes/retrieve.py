@@ -20,9 +20,10 @@ from service import query
 from service.errors import (
     InvalidRequestError,
     MalformedJsonError,
+    error_responses,
 )
 from service.routes.deps import current_serving
-from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
+from service.schemas import RetrieveRequest, RetrieveResponse
 from service.settings import Settings
 
 log = logging.getLogger("cadret.service")
@@ -109,11 +110,8 @@ async def answer(app, raw: bytes) -> bytes:
             "content": {"application/json": {"schema": {"$ref": "#/components/schemas/RetrieveRequest"}}},
         }
     },
-    responses={
-        413: {"model": ErrorResponse, "description": "body larger than CADRET_MAX_BODY_BYTES"},
-        422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
-        503: {"model": ErrorResponse, "description": "no index loaded yet"},
-    },
+    responses=error_responses(413, 422, 503, descriptions={
+        422: "malformed or out-of-limit input (the error names the field)"}),
 )
 async def retrieve(request: Request) -> Response:
     """Embeds every object (a voxel grid with its scale, or points with an oriented box) and
