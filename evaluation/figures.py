@@ -3,7 +3,7 @@
 Objects are drawn from their 32^3 grids with the proxy's renderer (``model.proxy.render``:
 surface voxels, z-buffered, shaded by depth and normal), from one oblique front view, so the
 pictures show exactly what the methods compare. A green frame marks a retrieval in the
-ground-truth set, red one outside it.
+ground-truth set, red one outside it; the legend under the grid says so.
 """
 
 from __future__ import annotations
@@ -29,10 +29,14 @@ def render_grid(occupancy: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return img
 
 
+GROUND_TRUTH_LEGEND = ("retrieval in the ground-truth set", "retrieval outside the ground-truth set")
+
+
 def retrieval_figure(
     path: Path | str,
     rows: list[dict],
     title: str = "",
+    legend: tuple[str, str] = GROUND_TRUTH_LEGEND,
 ) -> Path:
     """Writes a PNG grid: one row per query (query, top-5, ground truth); returns the path.
 
@@ -40,7 +44,10 @@ def retrieval_figure(
         rows: per query {"query": (occ (R,R,R), scale (3,)), "query_label": str,
             "retrieved": [(occ, scale, label, correct: bool | None)] * <=5,
             "gt": (occ, scale, label) or None}.
+        legend: what the green (correct) and red (not correct) frames mean.
     """
+    from matplotlib.patches import Patch
+
     from cadret.atomic import SHARED
     from model.plotting import pyplot, save_png
 
@@ -75,7 +82,12 @@ def retrieval_figure(
                 spine.set_linewidth(2.5 if correct is not None else 1.0)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    frames = [Patch(facecolor="none", edgecolor="tab:green", linewidth=2.5, label=legend[0]),
+              Patch(facecolor="none", edgecolor="tab:red", linewidth=2.5, label=legend[1]),
+              Patch(facecolor="none", edgecolor="0.6", linewidth=1.0, label="query / ground truth (reference)")]
+    fig.legend(handles=frames, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    height = fig.get_figheight()
+    fig.tight_layout(rect=(0, 0.4 / height, 1, 1))  # the bottom 0.4 inch holds the legend
     return save_png(fig, path, dpi=110, permissions=SHARED)  # mode as a plain open() gave it
 
 

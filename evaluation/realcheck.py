@@ -165,8 +165,8 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
                          "retrieved": retrieved, "gt": None})
         for start in range(0, len(pics), 8):
             path = Path(figures) / f"real_scannet_{start // 8}.png"
-            retrieval_figure(path, pics[start:start + 8],
-                             f"ScanNet {SCENE}: top-5 retrievals (green: category agrees with the ScanNet label)")
+            retrieval_figure(path, pics[start:start + 8], f"ScanNet {SCENE}: top-5 retrievals",
+                             legend=("category agrees with the ScanNet label", "category differs"))
             report.setdefault("figures", []).append(str(path))
     return report
 

@@ -186,12 +186,11 @@ def run_train(args) -> int:
         proxy={"descriptor": proxy_config.perceptual.descriptor, "weights": [proxy_config.weight_percep,
                proxy_config.weight_geo], "scale_tau": proxy_config.scale_tau},
         total_seconds=round(time.perf_counter() - start, 1),
-        history={"val_epoch": result.history["val_epoch"], "top1": result.history["top1"],
-                 "top5": result.history["top5"]},
+        history={key: result.history[key] for key in ("step", "loss", "val_epoch", "top1", "top5")},
     )
     save_checkpoint(out, result.encoder, record)
     save_training_state(out, result.state)  # after: saving a checkpoint replaces its folder
-    plot_curves(result.history, out / "curves.png")
+    plot_curves(record["history"], out / "curves.png", record=record)
     final = record.get("final_val", {})
     base = record.get("baselines", {})
     print(f"train: {record['steps']} steps, {config.epochs} epochs in {record['total_seconds']:.0f} s; "

@@ -254,6 +254,8 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
     assert rec["data"]["scans_seed"] == 0 and rec["database_cads"] == len(db)
     assert {"random", "untrained"} <= set(rec["baselines"]) and "top1" in rec["final_val"]
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the per-step losses are kept, so curves.png can be redrawn from record.json alone
+    assert len(rec["history"]["loss"]) == len(rec["history"]["step"]) == rec["steps"] > 0
     # the folder holds the run's state: --resume with more epochs continues it, and the
     # continued record counts the steps of both parts
     assert (out / "training_state.pt").is_file()
@@ -262,7 +264,8 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
                "--resume", str(out), "--epochs", "2", "--batch-size", "8", "--num-samples", "50",
                "--device", "cpu"])
     assert rc == 0
-    assert load_checkpoint(out).record["steps"] == 2 * rec["steps"]
+    resumed = load_checkpoint(out).record
+    assert resumed["steps"] == 2 * rec["steps"] == len(resumed["history"]["loss"])
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
