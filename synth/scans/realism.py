@@ -197,6 +197,31 @@ def shade(vertices, faces, colors, pose, intr) -> np.ndarray:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+# how PlacedObject.placement and .source read in a picture title
+_PLACEMENT_WORDS = {"wall": "against a wall", "side": "beside another object", "free": "free-standing",
+                    "tucked": "tucked under a table"}
+
+
+def _object_title(pick: int, obj) -> str:
+    from readers.shapenet import synset_name
+
+    source = ("a fresh procedural model (not from the CAD database)" if obj.source == "fresh"
+              else f"an altered database CAD ({obj.source.removeprefix('altered:')})")
+    return (f"object {pick}: {synset_name(obj.synset)} ({obj.synset}), placed "
+            f"{_PLACEMENT_WORDS.get(obj.placement, obj.placement)}; {source}")
+
+
+def _crop_to_content(images: list[np.ndarray], margin: int = 8) -> list[np.ndarray]:
+    """Returns the images cut to the one box holding every non-white pixel of any of them."""
+    ink = np.any(np.stack([np.any(img < 250, axis=2) for img in images]), axis=0)
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    if not len(rows):
+        return images
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, ink.shape[0])
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, ink.shape[1])
+    return [img[r0:r1, c0:c1] for img in images]
+
+
 def _voxel_axes(ax, occ: np.ndarray, color, title: str) -> None:
     # show in a Z-up view: box (x, y up, z) -> plot (x, -z, y)
     g = np.transpose(occ, (0, 2, 1))[:, ::-1, :]
@@ -233,14 +258,19 @@ def make_pictures(debug: dict, records: list[dict], out_dir: Path, pick: int | N
     ucl = np.unique(fl)
     fcols = np.array([_LABEL_COLORS.get(int(v)) or _object_color(int(v)) for v in ucl], float)[np.searchsorted(ucl, fl)]
     img_clean = shade(room.vertices, room.faces, fcols, pose, intr)
-    fig, axs = plt.subplots(1, 2, figsize=(12, 4.6))
+    img_clean, img_scan = _crop_to_content([img_clean, img_scan])  # no white band around the room
+    height, width = img_clean.shape[:2]
+    panel, gap, title = 5.9, 0.1, 0.35  # inches: each picture's width, between them, above them
+    fig_w, fig_h = 2 * panel + 3 * gap, panel * height / width + title + gap
+    fig, axs = plt.subplots(1, 2, figsize=(fig_w, fig_h))
+    fig.subplots_adjust(left=gap / fig_w, right=1 - gap / fig_w, bottom=gap / fig_h, top=1 - title / fig_h,
+                        wspace=gap / panel)
     axs[0].imshow(img_clean)
-    axs[0].set_title("clean room (input meshes)")
+    axs[0].set_title("clean room (input meshes)", fontsize=10)
     axs[1].imshow(img_scan)
-    axs[1].set_title("fused scan (TSDF + marching cubes), colours = instance labels")
+    axs[1].set_title("fused scan (TSDF + marching cubes), colours = instance labels", fontsize=10)
     for a in axs:
         a.set_axis_off()
-    fig.tight_layout()
     fig.savefig(out_dir / "fused_scene.png", dpi=110)
     plt.close(fig)
 
@@ -260,7 +290,7 @@ def make_pictures(debug: dict, records: list[dict], out_dir: Path, pick: int | N
     ax.scatter(ox[:, 0], ox[:, 1], s=0.3, c="k")
     ax.set_aspect("equal")
     ax.set_title("crop points, front view (box frame x-y)", fontsize=9)
-    fig.suptitle(f"object {pick}: {obj.synset} ({obj.placement}, {obj.source})")
+    fig.suptitle(_object_title(pick, obj), fontsize=10)
     fig.tight_layout()
     fig.savefig(out_dir / "object_clean_vs_scanned.png", dpi=110)
     plt.close(fig)
@@ -298,6 +328,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--real", default=str(Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "scannet" / "scene0000_00"))
+    ap.add_argument("--pictures-only", action="store_true",
+                    help="simulate only the first scene and write its pictures (stats.json untouched)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     cfg = PRESETS["default"]
@@ -313,6 +345,9 @@ def main(argv: list[str] | None = None) -> int:
             res = simulate_scene(job, keep_debug=True)
             if i == 0:
                 pic = make_pictures(res.debug, res.objects, out)
+                if args.pictures_only:
+                    print(json.dumps(pic, sort_keys=True))
+                    return 0
             sim_rows += simulated_statistics(res.debug, res.objects)
     try:
         real_rows = real_statistics(Path(args.real)) if Path(args.real).is_dir() else []
