@@ -144,6 +144,7 @@ ERROR_DESCRIPTIONS = {
     404: "no such resource",
     409: "a rebuild job is already running",
     413: "request body larger than CADRET_MAX_BODY_BYTES",
+    415: "a body of a media type the route does not read (the error lists the accepted ones)",
     422: "the body is not JSON, or not a valid request (the error names the field)",
     500: "a fault of the service (logged; no internals in the body)",
     503: "no index loaded yet (starting, building, or startup failed)",

@@ -5,9 +5,9 @@
   requests the real service answers.
 - The error statuses of every operation are derived from what the service really answers:
   every operation of /openapi.json is driven with bad requests (unknown path ids, missing and
-  wrong tokens, admin disabled, bodies that are not JSON, not a request, too large, an app with
-  no index), and the set of error statuses answered must equal the set declared (500 is
-  declared everywhere; it is provoked where a fault can be injected).
+  wrong tokens, admin disabled, bodies that are not JSON, not a request, too large, of another
+  media type, an app with no index), and the set of error statuses answered must equal the set
+  declared (500 is declared everywhere; it is provoked where a fault can be injected).
 """
 
 from __future__ import annotations
@@ -148,6 +148,9 @@ def _probe(client, path: str, method: str, operation: dict, answers: Answers, ex
         for bad in (b"{not json", b"[]", b'{"no_such_field": 1}', b'{"objects": "x"}', b"x" * (MAX_BODY + 1)):
             answers.record(key, client.request(method, unknown, headers={**AUTH, "content-type": "application/json"},
                                                content=bad))
+        for media in ("text/plain", "application/octet-stream"):  # the example body, labelled otherwise
+            answers.record(key, client.request(method, unknown, headers={**AUTH, "content-type": media},
+                                               content=body or b"\x00\x01"))
 
 
 def test_every_error_status_answered_is_declared(make_client, admin_client, doc, cad_db, cad_db_b, db_ids,
