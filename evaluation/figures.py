@@ -84,7 +84,8 @@ def retrieval_figure(
         fig.suptitle(title, fontsize=9)
     frames = [Patch(facecolor="none", edgecolor="tab:green", linewidth=2.5, label=legend[0]),
               Patch(facecolor="none", edgecolor="tab:red", linewidth=2.5, label=legend[1]),
-              Patch(facecolor="none", edgecolor="0.6", linewidth=1.0, label="query / ground truth (reference)")]
+              Patch(facecolor="none", edgecolor="0.6", linewidth=1.0,
+                    label="query / ground truth (reference)" if ncols == 7 else "query")]
     fig.legend(handles=frames, loc="lower center", ncol=3, fontsize=8, frameon=False)
     height = fig.get_figheight()
     fig.tight_layout(rect=(0, 0.4 / height, 1, 1))  # the bottom 0.4 inch holds the legend
