@@ -88,7 +88,8 @@ def retrieval_figure(
                     label="query / ground truth (reference)" if ncols == 7 else "query")]
     fig.legend(handles=frames, loc="lower center", ncol=3, fontsize=8, frameon=False)
     height = fig.get_figheight()
-    fig.tight_layout(rect=(0, 0.4 / height, 1, 1))  # the bottom 0.4 inch holds the legend
+    # the bottom 0.4 inch holds the legend, the top 0.15 inch keeps the title off the headings
+    fig.tight_layout(rect=(0, 0.4 / height, 1, 1 - (0.15 / height if title else 0.0)))
     return save_png(fig, path, dpi=110, permissions=SHARED)  # mode as a plain open() gave it
 
 
