@@ -22,9 +22,10 @@ from service.errors import (
     InvalidInputError,
     InvalidRequestError,
     MalformedJsonError,
+    error_responses,
 )
 from service.routes.deps import current_serving
-from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
+from service.schemas import RetrieveRequest, RetrieveResponse
 from service.settings import Settings
 
 log = logging.getLogger("cadret.service")
@@ -130,18 +131,15 @@ async def answer(app, raw: bytes, files: dict[str, bytes] | None = None) -> byte
                     "additionalProperties": {"type": "string", "format": "binary",
                                              "description": "a file part named by a {'file': name} of the "
                                              "request: PLY, NPY or raw little-endian float32"},
-                }},
+                }, "example": {bodies.REQUEST_PART: {"objects": [{"points": {"file": "scan"}, "box": {
+                    "center": [0.2, 0.2, 0.4], "extents": [0.5, 0.85, 0.45], "rotation": {"yaw": 0.3, "up": "z"}}}],
+                    "top_k": 5}, "scan": "(binary: a PLY, an NPY of shape (N, 3) or raw float32 xyz)"}},
             },
         }
     },
-    responses={
-        400: {"model": ErrorResponse, "description": "a gzip or multipart body that cannot be decoded"},
-        413: {"model": ErrorResponse, "description": "body larger than CADRET_MAX_BODY_BYTES"},
-        415: {"model": ErrorResponse, "description": "a content-type or content-encoding not read here "
-              "(the error's details list the accepted ones)"},
-        422: {"model": ErrorResponse, "description": "malformed or out-of-limit input (names the field)"},
-        503: {"model": ErrorResponse, "description": "no index loaded yet"},
-    },
+    responses=error_responses(400, 413, 415, 422, 503, descriptions={
+        400: "a gzip or multipart body that cannot be decoded",
+        422: "malformed or out-of-limit input (the error names the field)"}),
 )
 async def retrieve(request: Request) -> Response:
     """Embeds every object (a voxel grid with its scale, or points with an oriented box) and
