@@ -175,3 +175,52 @@ def read_catalog(root: str | os.PathLike) -> list[CadEntry]:
                     break
     entries.sort(key=lambda e: e.cad_id)
     return entries
+
+
+def model_folder(mesh_path: str | os.PathLike) -> Path:
+    """Returns the folder of the model a catalog mesh belongs to: ``<synset>/<model_id>`` (the
+    v2 ``models/`` folder's parent, the v1 mesh's own folder); its MTL and textures live there."""
+    parent = Path(mesh_path).parent
+    return parent.parent if parent.name == "models" else parent
+
+
+def load_cad_scene(mesh_path: str | os.PathLike, within: str | os.PathLike | None = None):
+    """Returns a catalog mesh as a ``trimesh.Scene`` with its materials: the OBJ's MTL and
+    texture images (real ShapeNet: ``models/model_normalized.mtl``, ``images/texture*.jpg``).
+
+    Every file the OBJ and MTL reference is resolved (links followed) and read only when it lies
+    inside ``within`` (default: the model's folder, ``model_folder``); a reference outside it is
+    left out, as a missing file is, and the mesh loads without that material. Vertices stay in
+    file order and in the file's frame (the normalised CAD frame of ShapeNet v2).
+
+    Raises:
+        MeshLoadError: the file is missing, unreadable, or holds no triangle.
+    """
+    import trimesh
+    from trimesh.resolvers import FilePathResolver
+
+    from geometry import MeshLoadError
+
+    path = Path(mesh_path)
+    root = Path(within if within is not None else model_folder(path)).resolve()
+
+    class _Contained(FilePathResolver):
+        # names resolve against the OBJ's folder, but only files under `root` are read
+        def absolute(self, name: str) -> Path:
+            target = (Path(self.parent).resolve() / name.strip()).resolve()
+            if not target.is_relative_to(root):
+                raise ValueError(f"{name!r} lies outside the model folder")
+            return target
+
+    if not path.is_file():
+        raise MeshLoadError(path, "no such file")
+    try:
+        with open(path, "rb") as f:
+            scene = trimesh.load_scene(f, file_type=path.suffix.lstrip(".").lower() or "obj",
+                                       resolver=_Contained(str(path.parent), allow_anywhere=True),
+                                       process=False)
+    except Exception as exc:  # trimesh raises many types (ValueError, KeyError, IndexError, ...)
+        raise MeshLoadError(path, f"{type(exc).__name__}: {exc}") from exc
+    if not any(isinstance(g, trimesh.Trimesh) and len(g.faces) for g in scene.geometry.values()):
+        raise MeshLoadError(path, "no triangle geometry in the file")
+    return scene

@@ -233,6 +233,16 @@ def _decode_xyz(points, max_points: int, field: str) -> np.ndarray:
     return pts
 
 
+def object_points(obj, max_points: int, field: str) -> np.ndarray | None:
+    """Returns the (N, 3) world points a request object carries (a points object's points, a
+    mesh object's vertices), None for a voxel object; InvalidInputError naming the field."""
+    if isinstance(obj, PointsObject):
+        return _decode_xyz(obj.points, max_points, f"{field}.points")
+    if isinstance(obj, MeshObject):
+        return _decode_xyz(obj.mesh.vertices, max_points, f"{field}.mesh.vertices")
+    return None
+
+
 def points_query(obj: PointsObject, spec: GridSpec, max_points: int, field: str,
                  min_points: int = 1) -> QueryGrid:
     """Returns the grid of a points + box query object (crop + voxelise in the box frame)."""

@@ -271,6 +271,23 @@ class RetrieveRequest(_Strict):
         return value
 
 
+class SceneRequest(RetrieveRequest):
+    """A /retrieve body for ``POST /retrieve/scene``: the same objects and options, answered by a
+    GLB of each object's top match placed in its box."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+        {"objects": [{"points": [[0.1, 0.2, 0.0], [0.3, 0.1, 0.4], [0.2, 0.35, 0.8]],
+                      "box": {"center": [0.2, 0.2, 0.4], "size": [0.5, 0.45, 0.85], "heading": 0.3, "up": "z"}}],
+         "include_points": True},
+    ]})
+
+    include_points: bool = Field(
+        False, strict=True,
+        description="also put each distinct point cloud of the request (points objects' points, "
+        "mesh objects' vertices) into the scene as a point cloud node",
+    )
+
+
 # ------------------------------------------------------------------ response
 class Match(BaseModel):
     cad_id: str = Field(description="'<synset>/<model_id>'")

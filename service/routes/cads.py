@@ -2,22 +2,22 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
+from typing import Annotated, Literal
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 
-from service.errors import NotFoundError
+from service.cad_files import GLB_MEDIA_TYPE, cad_glb, cad_record, mesh_file
 from service.routes.deps import ServingDep
+from service.schemas import ErrorResponse
 
 router = APIRouter(tags=["cads"])
 
 
 def _record(serving, synset: str, model_id: str):
-    try:
-        return serving.index.record(f"{synset}/{model_id}")
-    except KeyError:
-        raise NotFoundError(f"no CAD {synset}/{model_id} in index {serving.version}", "cad_id") from None
+    return cad_record(serving, f"{synset}/{model_id}")
 
 
 @router.get("/cads/{synset}/{model_id}", summary="metadata of one indexed CAD")
@@ -37,14 +37,28 @@ async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
 
 @router.get(
     "/cads/{synset}/{model_id}/mesh",
-    summary="the CAD's mesh file (OBJ, normalised ShapeNet frame)",
+    summary="the CAD's mesh: its OBJ file, or one GLB with its materials and textures",
     response_class=FileResponse,
+    responses={
+        200: {"content": {"model/obj": {}, GLB_MEDIA_TYPE: {}},
+              "description": "`format=obj`: the catalog's OBJ file; `format=glb`: one self-contained "
+                             "binary glTF (geometry, materials, textures embedded)"},
+        404: {"model": ErrorResponse, "description": "no such CAD, or its mesh is not available"},
+    },
 )
-async def cad_mesh(synset: str, model_id: str, serving: ServingDep) -> FileResponse:
+async def cad_mesh(
+    synset: str, model_id: str, serving: ServingDep,
+    format: Annotated[Literal["obj", "glb"], Query(
+        description="`obj`: the file as the catalog has it; `glb`: one file with the materials "
+        "and textures the catalog has for it (real ShapeNet: MTL + images) embedded")] = "obj",
+) -> Response:
     rec = _record(serving, synset, model_id)
-    root = os.path.realpath(serving.cad_root)
+    if format == "glb":
+        # reading the OBJ and its textures takes tens of milliseconds: off the event loop
+        data = await asyncio.to_thread(cad_glb, serving, rec)
+        name = f"{rec.synset}_{rec.model_id}.glb"
+        return Response(data, media_type=GLB_MEDIA_TYPE,
+                        headers={"Content-Disposition": f'attachment; filename="{name}"'})
     # the recorded file, resolved on every request: a link swapped in later leads nowhere else
-    path = os.path.realpath(os.path.join(root, rec.mesh_path))
-    if os.path.commonpath([root, path]) != root or not os.path.isfile(path):
-        raise NotFoundError(f"the mesh of {rec.cad_id} is not available", "cad_id")
+    path = mesh_file(serving, rec)
     return FileResponse(path, media_type="model/obj", filename=os.path.basename(path))

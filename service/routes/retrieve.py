@@ -22,7 +22,7 @@ from service.errors import (
     MalformedJsonError,
 )
 from service.routes.deps import current_serving
-from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
+from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse, SceneRequest
 from service.settings import Settings
 
 log = logging.getLogger("cadret.service")
@@ -34,8 +34,9 @@ PATH = "/retrieve"
 PAUSE_GC_FROM_BYTES = 1 << 20
 
 
-def parse_request(raw: bytes) -> RetrieveRequest:
-    """Returns the validated request of a raw body (read as JSON, whatever its content-type).
+def parse_request(raw: bytes, model: type[RetrieveRequest] = RetrieveRequest) -> RetrieveRequest:
+    """Returns the validated request of a raw body (read as JSON, whatever its content-type):
+    a ``model``, RetrieveRequest or a body that extends it (``SceneRequest``).
 
     A body of PAUSE_GC_FROM_BYTES or more (points sent as a JSON list: 100k points are ~3 MB)
     is parsed with the cyclic collector paused. Its parse allocates a few Python objects per
@@ -50,17 +51,17 @@ def parse_request(raw: bytes) -> RetrieveRequest:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
     """
     if len(raw) < PAUSE_GC_FROM_BYTES or not gc.isenabled():
-        return _parse(raw)
+        return _parse(raw, model)
     gc.disable()
     try:
-        return _parse(raw)
+        return _parse(raw, model)
     finally:
         gc.enable()
 
 
-def _parse(raw: bytes) -> RetrieveRequest:
+def _parse(raw: bytes, model: type[RetrieveRequest]) -> RetrieveRequest:
     try:
-        return RetrieveRequest.model_validate_json(raw)
+        return model.model_validate_json(raw)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
         if not any(e.get("type") == "json_invalid" for e in errors):
@@ -74,9 +75,33 @@ def _parse(raw: bytes) -> RetrieveRequest:
     except RecursionError:
         raise MalformedJsonError(None, "nested too deeply") from None
     try:
-        return RetrieveRequest.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         raise InvalidRequestError(exc.errors(include_url=False)) from None
+
+
+async def parse_body(raw: bytes, model: type[RetrieveRequest] = RetrieveRequest) -> RetrieveRequest:
+    """Returns the validated request of a raw body; a large one (points as a JSON list takes most
+    of a second) is parsed off the loop, though the parse still holds the GIL while it builds
+    the lists (docs/benchmarks/service.md, F7)."""
+    if len(raw) < PAUSE_GC_FROM_BYTES:
+        return parse_request(raw, model)
+    return await asyncio.to_thread(parse_request, raw, model)
+
+
+async def run(app, request: RetrieveRequest, serving=None) -> dict:
+    """Returns the RetrieveResponse (plain dicts) of a validated request on ``app``'s live index
+    (or ``serving``, a snapshot the caller already holds) and micro-batcher.
+
+    Raises:
+        ServiceError: every client mistake (4xx, naming the field) and 503 before an index.
+    """
+    settings: Settings = app.state.settings
+    serving = serving or current_serving(app)
+    response = await query.retrieve(request, serving, app.state.batcher.embed,
+                                    query.Limits.from_settings(settings), serving.calibration)
+    app.state.metrics.objects.inc(len(request.objects))
+    return response
 
 
 async def answer(app, raw: bytes) -> bytes:
@@ -88,15 +113,7 @@ async def answer(app, raw: bytes) -> bytes:
     Raises:
         ServiceError: every client mistake (4xx, naming the field) and 503 before an index.
     """
-    # a large body (points as a JSON list) takes most of a second to parse: off the loop; the
-    # parse still holds the GIL while it builds the lists (docs/benchmarks/service.md, F7)
-    request = parse_request(raw) if len(raw) < PAUSE_GC_FROM_BYTES else await asyncio.to_thread(parse_request, raw)
-    settings: Settings = app.state.settings
-    serving = current_serving(app)
-    response = await query.retrieve(request, serving, app.state.batcher.embed,
-                                    query.Limits.from_settings(settings), serving.calibration)
-    app.state.metrics.objects.inc(len(request.objects))
-    return to_json(response)
+    return to_json(await run(app, await parse_body(raw)))
 
 
 @router.post(
@@ -123,9 +140,12 @@ async def retrieve(request: Request) -> Response:
 
 
 def request_schemas() -> dict[str, dict]:
-    """Returns the JSON schemas of RetrieveRequest and the models it uses, by name, for the
-    OpenAPI document's components (the route reads its body itself, so FastAPI does not add
-    them)."""
-    schema = RetrieveRequest.model_json_schema(ref_template="#/components/schemas/{model}")
-    defs = schema.pop("$defs", {})
-    return {**defs, "RetrieveRequest": schema}
+    """Returns the JSON schemas of RetrieveRequest, SceneRequest and the models they use, by
+    name, for the OpenAPI document's components (the routes read their bodies themselves, so
+    FastAPI does not add them)."""
+    out: dict[str, dict] = {}
+    for model in (RetrieveRequest, SceneRequest):
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        out.update(schema.pop("$defs", {}))
+        out[model.__name__] = schema
+    return out

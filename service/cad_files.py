@@ -1,0 +1,45 @@
+"""The files of the indexed CADs the service hands out: their meshes, found inside the catalog
+root only, and a CAD with its materials as one self-contained GLB.
+
+Paths are resolved (links followed) on every request, so a link swapped in after indexing leads
+nowhere outside the catalog root; the materials a mesh references are read only inside its
+model's folder (``readers.shapenet.load_cad_scene``).
+"""
+
+from __future__ import annotations
+
+import os
+
+from readers.shapenet import load_cad_scene
+from service.errors import NotFoundError
+
+GLB_MEDIA_TYPE = "model/gltf-binary"
+
+
+def cad_record(serving, cad_id: str, field: str = "cad_id"):
+    """Returns the ``CadRecord`` of ``cad_id`` in the live index; NotFoundError naming ``field``."""
+    try:
+        return serving.index.record(cad_id)
+    except KeyError:
+        raise NotFoundError(f"no CAD {cad_id} in index {serving.version}", field) from None
+
+
+def mesh_file(serving, rec) -> str:
+    """Returns the resolved path of a CAD's mesh file; NotFoundError when it is missing or
+    resolves outside the catalog root (the message names the CAD, never a folder)."""
+    root = os.path.realpath(serving.cad_root)
+    path = os.path.realpath(os.path.join(root, rec.mesh_path))
+    if os.path.commonpath([root, path]) != root or not os.path.isfile(path):
+        raise NotFoundError(f"the mesh of {rec.cad_id} is not available", "cad_id")
+    return path
+
+
+def cad_scene(serving, rec):
+    """Returns a CAD's mesh with its materials as a ``trimesh.Scene`` (normalised CAD frame)."""
+    return load_cad_scene(mesh_file(serving, rec))
+
+
+def cad_glb(serving, rec) -> bytes:
+    """Returns a CAD as one GLB: its geometry with the materials and textures the catalog has
+    for it embedded (trimesh's glTF exporter)."""
+    return cad_scene(serving, rec).export(file_type="glb")
