@@ -18,6 +18,20 @@
 
 ARG BASE_IMAGE=localhost/cadret-base:bookworm
 
+# ---------------------------------------------------------------- web: the pages' npm libraries
+# three.js and swagger-ui-dist for /demo and /docs (service/web/package-lock.json), installed by
+# npm here and served by the app: the image needs no CDN (and no node at run time)
+FROM ${BASE_IMAGE} AS web
+RUN set -eu; \
+    apt-get update; \
+    apt-get install -y --no-install-recommends nodejs npm ca-certificates; \
+    rm -rf /var/lib/apt/lists/*
+COPY service/web/package.json service/web/package-lock.json /web/
+RUN --mount=type=secret,id=cacert \
+    set -eu; \
+    if [ -s /run/secrets/cacert ]; then export NODE_EXTRA_CA_CERTS=/run/secrets/cacert; fi; \
+    cd /web && npm ci --ignore-scripts --no-audit --no-fund
+
 # ---------------------------------------------------------------- build: the virtual env
 FROM ${BASE_IMAGE} AS build
 
@@ -61,6 +75,8 @@ print('\n'.join(p['dependencies'] + [r for g in groups for r in p['optional-depe
 # torch's own tests (about 150 MB). The bytecode stays, compiled here: the service user
 # cannot write it, and compiling torch, scipy and fastapi at every start costs seconds.
 COPY . /src
+# before the install: pyproject.toml's package-data takes the files /demo and /docs serve
+COPY --from=web /web/node_modules /src/service/web/node_modules
 RUN set -eu; \
     pip install --no-deps --no-build-isolation /src; \
     torch_dir="$(python -c 'import os, torch; print(os.path.dirname(torch.__file__))')"; \

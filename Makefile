@@ -1,11 +1,15 @@
 # Two entry points: `make serve` (the service on the embedded default) and `make test`.
-# Both bootstrap .venv themselves on a fresh machine with Python 3.11 and the package registries.
+# Both bootstrap .venv themselves on a fresh machine with Python 3.11 and the package registries,
+# and install the web page's JavaScript libraries (`make web`: npm ci in service/web) when npm is there.
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+WEB := service/web
+# npm ci writes this file last: the libraries of the lock file are installed
+WEB_STAMP := $(WEB)/node_modules/.package-lock.json
 
-.PHONY: install serve test lint bench clean
+.PHONY: install web serve test lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,14 +21,23 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-serve: $(STAMP)
+# three.js and swagger-ui-dist for /demo and /docs, served by the app from node_modules (no CDN);
+# without npm the pages lack their scripts and the browser tests skip
+$(WEB_STAMP): $(WEB)/package.json $(WEB)/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+		cd $(WEB) && npm ci --ignore-scripts --no-audit --no-fund; \
+	else echo "npm not found: /demo and /docs will lack their JavaScript (make web)"; fi
+
+web: $(WEB_STAMP)
+
+serve: $(STAMP) web
 	$(BIN)/cadret serve
 
-test: $(STAMP)
+test: $(STAMP) web
 	$(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache $(WEB)/node_modules

@@ -27,6 +27,7 @@ from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager
 from service.routes import ROUTERS
 from service.routes.retrieve import request_schemas
+from service.routes.web import mount_web
 from service.serving_index import build_serving_index, load_serving_version
 from service.session import IndexFollower, claim_current, session_owns_current, startup_lock
 from service.settings import LOG_FORMAT, Settings
@@ -212,6 +213,8 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
         version="0.1.0",
         description=API_DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served by service.routes.web from local assets, not a CDN
+        redoc_url=None,  # ReDoc would load its script from a CDN: a blank page offline
         **_telemetry_option(settings),
     )
     app.state.settings = settings
@@ -223,6 +226,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     register_error_handlers(app)
     for router in ROUTERS:
         app.include_router(router)
+    mount_web(app)
     return app
 
 

@@ -35,8 +35,35 @@ def mesh_file(serving, rec) -> str:
 
 
 def cad_scene(serving, rec):
-    """Returns a CAD's mesh with its materials as a ``trimesh.Scene`` (normalised CAD frame)."""
-    return load_cad_scene(mesh_file(serving, rec))
+    """Returns a CAD's mesh with its materials as a ``trimesh.Scene`` (normalised CAD frame),
+    ready for glTF (``as_gltf_materials``)."""
+    return as_gltf_materials(load_cad_scene(mesh_file(serving, rec)))
+
+
+def as_gltf_materials(scene):
+    """Gives every mesh of ``scene`` a glTF material a viewer shows as the catalog means it.
+
+    An OBJ's MTL material is Phong: as PBR it is a non-metal (glTF's default metallic factor is
+    1, which renders a textured chair black), and double-sided, as ShapeNet's faces do not wind
+    consistently. A mesh without material or colours gets a plain light-grey non-metal (glTF's
+    default material is a white metal, black without an environment map)."""
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    for geom in scene.geometry.values():
+        if not isinstance(geom, trimesh.Trimesh):
+            continue
+        if geom.visual.kind == "texture" and geom.visual.material is not None:
+            pbr = geom.visual.material.to_pbr()
+            if pbr.metallicFactor is None:
+                pbr.metallicFactor = 0.0
+            pbr.doubleSided = True
+            geom.visual.material = pbr
+        elif geom.visual.kind is None:
+            geom.visual = trimesh.visual.TextureVisuals(material=PBRMaterial(
+                name="cadret-default", baseColorFactor=[200, 200, 200, 255], metallicFactor=0.0,
+                roughnessFactor=0.8, doubleSided=True))
+    return scene
 
 
 def cad_glb(serving, rec) -> bytes:

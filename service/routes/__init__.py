@@ -5,5 +5,6 @@ from service.routes.health import router as health_router
 from service.routes.index import router as index_router
 from service.routes.retrieve import router as retrieve_router
 from service.routes.scene import router as scene_router
+from service.routes.web import router as web_router
 
-ROUTERS = (retrieve_router, scene_router, index_router, cads_router, health_router)
+ROUTERS = (retrieve_router, scene_router, index_router, cads_router, health_router, web_router)

@@ -108,6 +108,51 @@ def client(make_client):
     return make_client()
 
 
+
+@pytest.fixture
+def serve_live(make_settings):
+    """Returns a factory starting a real uvicorn server (real sockets, real HTTP) on a free port
+    for the settings ``make_settings(**overrides)`` and returning its base URL once ready; the
+    servers stop at the end of the test."""
+    import socket
+    import threading
+    import time
+
+    import httpx
+    import uvicorn
+
+    from service.app import create_app
+
+    started = []
+
+    def serve(**overrides) -> str:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        settings = make_settings(port=port, **overrides)
+        server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port,
+                                               log_level="warning"))
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        started.append((server, thread))
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.time() + 120
+        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+            while time.time() < deadline:
+                try:
+                    if http.get(base + "/health/ready").status_code == 200:
+                        return base
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.05)
+        raise AssertionError("uvicorn did not become ready")
+
+    yield serve
+    for server, thread in started:
+        server.should_exit = True
+        thread.join(10)
+
+
 # ---------------------------------------------------------------- request helpers
 def cad_voxels(cad_db: Path, cad_id: str):
     """Returns the CadVoxels of one database CAD, voxelised as the index voxelises it."""

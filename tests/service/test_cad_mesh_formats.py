@@ -50,6 +50,9 @@ def test_glb_is_the_obj_geometry_in_one_file(client, cad_db, db_ids):
     assert np.allclose(got.bounds, reference.bounds, atol=1e-6)
     assert len(got.faces) == len(reference.faces)
     assert got.area == pytest.approx(reference.area, rel=1e-6)
+    # no material in the catalog: a plain grey non-metal, not glTF's default (black) metal
+    (material,) = _gltf(glb.content)[0]["materials"]
+    assert material["pbrMetallicRoughness"]["metallicFactor"] == 0.0
 
 
 def test_unknown_formats_and_cads_are_json_errors(client, db_ids):
@@ -109,7 +112,10 @@ def test_real_shapenet_glb_embeds_its_textures(make_client, real_catalog, tmp_pa
         sizes = sorted(Image.open(models / t).size for t in textures)
         assert sorted(im.size for im in images) == sizes  # every texture, once
         header, _ = _gltf(r.content)
-        assert any("baseColorTexture" in m.get("pbrMetallicRoughness", {}) for m in header["materials"])
+        pbr = [m["pbrMetallicRoughness"] for m in header["materials"]]
+        assert any("baseColorTexture" in p for p in pbr)
+        # MTL materials are Phong: non-metals in glTF (whose default metallic factor is 1)
+        assert all(p["metallicFactor"] == 0.0 for p in pbr) and all(m["doubleSided"] for m in header["materials"])
         obj = client.get(f"/cads/{cad_id}/mesh")  # the OBJ itself, unchanged
         assert obj.status_code == 200 and obj.content == (models / "model_normalized.obj").read_bytes()
 
