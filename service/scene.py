@@ -69,4 +69,8 @@ def build_scene(serving, request, response: dict, max_points: int):
 
 def scene_glb(serving, request, response: dict, max_points: int) -> bytes:
     """Returns the GLB (binary glTF 2.0) of ``build_scene``."""
-    return build_scene(serving, request, response, max_points).export(file_type="glb")
+    from trimesh.exchange.gltf import export_glb
+
+    # trimesh's exporter itself: Scene.export refuses a scene without geometry, which is the
+    # valid answer when no object has a match
+    return export_glb(build_scene(serving, request, response, max_points))

@@ -139,3 +139,13 @@ def test_a_voxel_object_is_placed_in_its_grid_frame(client, cad_db, db_ids, help
     world = _world_vertices(scene, "object_0")
     # no box: centred, extents = the unit-norm scale (the /retrieve transform's frame)
     assert np.allclose(world.min(axis=0), -half, atol=1e-5) and np.allclose(world.max(axis=0), half, atol=1e-5)
+
+
+def test_an_object_without_a_match_keeps_its_node(client, cad_db, db_ids, helpers):
+    vox = helpers.cad_voxels(cad_db, db_ids[5])
+    obj = helpers.packed_object(vox.occupancy, vox.scale)
+    r = client.post("/retrieve/scene", json={"objects": [obj], "min_score": 1.0, "rerank": 0,
+                                             "exclude": [db_ids[5]]})
+    assert r.status_code == 200, r.text
+    (node,) = [n for n in _gltf_json(r.content)["nodes"] if n["name"] == "object_0"]
+    assert node["extras"]["cad_id"] is None and "children" not in node
