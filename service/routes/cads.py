@@ -44,6 +44,8 @@ async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
               "description": "`format=obj`: the catalog's OBJ file; `format=glb`: one self-contained "
                              "binary glTF (geometry, materials, textures embedded)"},
         404: {"model": ErrorResponse, "description": "no such CAD, or its mesh is not available"},
+        422: {"model": ErrorResponse, "description": "`format` is neither `obj` nor `glb`"},
+        503: {"model": ErrorResponse, "description": "no index loaded yet"},
     },
 )
 async def cad_mesh(

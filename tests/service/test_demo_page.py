@@ -1,6 +1,7 @@
 """The demo page (/demo) and the Swagger UI (/docs) in a real headless chromium against a real
 server: the page loads the bundled sample, retrieves, shows what /retrieve answers and draws the
-placed CADs; nothing is fetched from another host. Saves docs/demo/demo.png.
+placed CADs; then a PLY file with a box entered by hand; nothing is fetched from another host.
+Saves docs/demo/demo.png.
 
 Skips without chromium (Debian: apt-get install chromium), the websockets package, or the npm
 libraries (make web)."""
@@ -10,6 +11,7 @@ from __future__ import annotations
 import base64
 import itertools
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -19,6 +21,7 @@ import urllib.request
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -180,6 +183,41 @@ def test_the_demo_page_retrieves_the_sample_in_a_real_browser(browser, serve_liv
     assert not browser.exceptions
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     write_bytes_atomic(SCREENSHOT, browser.screenshot(), permissions=SHARED)
+
+    # a PLY file of one's own and a box entered in world axes (here: the sample's, as a user
+    # would read it off the scene: centre, sizes along x, y, z, heading in degrees)
+    center, size, heading = _world_axis(_sample_body(1)["objects"][2]["box"])
+    doc = browser.call("DOM.getDocument")["root"]["nodeId"]
+    node = browser.call("DOM.querySelector", nodeId=doc, selector="#ply-file")["nodeId"]
+    browser.call("DOM.setFileInputFiles", nodeId=node, files=[str(REPO / "service/web/sample/scene.ply")])
+    browser.wait("document.body.dataset.state === 'scan'")
+    assert browser.js("document.querySelectorAll('#boxes tbody tr').length") == 0
+    for field, value in (("bx-center", center), ("bx-size", size), ("bx-heading", [heading])):
+        browser.js(f"document.getElementById('{field}').value = {json.dumps(', '.join(map(repr, value)))}")
+    browser.js("document.getElementById('add-box').click()")
+    browser.js("document.getElementById('top-k').value = 3")
+    browser.js("document.getElementById('retrieve').click()")
+    browser.wait("document.body.dataset.state === 'done' && document.querySelectorAll('.object').length === 1",
+                 timeout=240)
+    body = _sample_body(3)
+    body["objects"] = [{"points": body["objects"][0]["points"],
+                        "box": {"center": center, "size": size, "heading": math.radians(heading), "up": "z"}}]
+    want = httpx.post(f"{base}/retrieve", json=body, timeout=120).json()["results"][0]
+    got = browser.js("[...document.querySelectorAll('.match')].map((m) => m.dataset.cadId)")
+    assert got == [m["cad_id"] for m in want["matches"]]
+    assert browser.js("document.querySelector('.confidence').textContent") == f"{want['confidence']:.2f}"
+
+
+def _world_axis(scan2cad: dict) -> tuple[list[float], list[float], float]:
+    """A z-up Scan2CAD box as (centre, world sizes [dx, dy, dz], heading in degrees), worked out
+    from its trs: box +Y is world +Z, the heading the angle of box +X in the xy plane."""
+    from geometry import OrientedBox
+
+    box = OrientedBox.from_scan2cad(scan2cad["trs"], scan2cad["bbox"], scan2cad["center"])
+    rot, ext = box.rotation, box.extents
+    assert np.allclose(rot[:, 1], [0, 0, 1], atol=1e-9)  # upright in a z-up scan
+    heading = math.degrees(math.atan2(rot[1, 0], rot[0, 0]))
+    return box.center.tolist(), [float(ext[0]), float(ext[2]), float(ext[1])], heading
 
 
 @pytest.mark.slow
