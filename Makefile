@@ -25,7 +25,8 @@ install: $(STAMP)
 # without npm the pages lack their scripts and the browser tests skip
 $(WEB_STAMP): $(WEB)/package.json $(WEB)/package-lock.json
 	@if command -v npm >/dev/null 2>&1; then \
-		cd $(WEB) && npm ci --ignore-scripts --no-audit --no-fund; \
+		cd $(WEB) && npm ci --ignore-scripts --no-audit --no-fund \
+		|| echo "npm ci failed (no registry?): /demo and /docs will lack their JavaScript"; \
 	else echo "npm not found: /demo and /docs will lack their JavaScript (make web)"; fi
 
 web: $(WEB_STAMP)
