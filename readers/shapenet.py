@@ -184,14 +184,16 @@ def model_folder(mesh_path: str | os.PathLike) -> Path:
     return parent.parent if parent.name == "models" else parent
 
 
-def load_cad_scene(mesh_path: str | os.PathLike, within: str | os.PathLike | None = None):
+def load_cad_scene(mesh_path: str | os.PathLike, within: str | os.PathLike | None = None,
+                   files: list[Path] | None = None):
     """Returns a catalog mesh as a ``trimesh.Scene`` with its materials: the OBJ's MTL and
     texture images (real ShapeNet: ``models/model_normalized.mtl``, ``images/texture*.jpg``).
 
     Every file the OBJ and MTL reference is resolved (links followed) and read only when it lies
     inside ``within`` (default: the model's folder, ``model_folder``); a reference outside it is
     left out, as a missing file is, and the mesh loads without that material. Vertices stay in
-    file order and in the file's frame (the normalised CAD frame of ShapeNet v2).
+    file order and in the file's frame (the normalised CAD frame of ShapeNet v2). ``files``, when
+    given, receives the resolved path of every file read besides the mesh (MTL, textures).
 
     Raises:
         MeshLoadError: the file is missing, unreadable, or holds no triangle.
@@ -211,6 +213,13 @@ def load_cad_scene(mesh_path: str | os.PathLike, within: str | os.PathLike | Non
             if not target.is_relative_to(root):
                 raise ValueError(f"{name!r} lies outside the model folder")
             return target
+
+        def get(self, name: str) -> bytes:
+            target = self.absolute(name)  # at its path from the OBJ's folder, nowhere else
+            data = target.read_bytes()
+            if files is not None:
+                files.append(target)
+            return data
 
     if not path.is_file():
         raise MeshLoadError(path, "no such file")

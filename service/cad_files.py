@@ -1,5 +1,6 @@
 """The files of the indexed CADs the service hands out: their meshes, found inside the catalog
-root only, and a CAD with its materials as one self-contained GLB.
+root only; a CAD with its materials as one self-contained GLB, or its OBJ with its MTL and
+textures as one ZIP.
 
 Paths are resolved (links followed) on every request, so a link swapped in after indexing leads
 nowhere outside the catalog root; the materials a mesh references are read only inside its
@@ -8,12 +9,16 @@ model's folder (``readers.shapenet.load_cad_scene``).
 
 from __future__ import annotations
 
+import io
 import os
+import zipfile
+from pathlib import Path
 
-from readers.shapenet import load_cad_scene
+from readers.shapenet import load_cad_scene, model_folder
 from service.errors import NotFoundError
 
 GLB_MEDIA_TYPE = "model/gltf-binary"
+ZIP_MEDIA_TYPE = "application/zip"
 
 
 def cad_record(serving, cad_id: str, field: str = "cad_id"):
@@ -70,3 +75,19 @@ def cad_glb(serving, rec) -> bytes:
     """Returns a CAD as one GLB: its geometry with the materials and textures the catalog has
     for it embedded (trimesh's glTF exporter)."""
     return cad_scene(serving, rec).export(file_type="glb")
+
+
+def cad_zip(serving, rec) -> bytes:
+    """Returns a CAD's OBJ with the files its materials use (MTL, textures) as one ZIP, each at
+    its path in the model's folder (``models/model_normalized.obj``, ``images/texture0.jpg``),
+    so the OBJ's relative references resolve once unpacked. The files are those trimesh reads
+    for the mesh, inside the model's folder only (``readers.shapenet.load_cad_scene``)."""
+    mesh = Path(mesh_file(serving, rec))
+    used: list[Path] = []
+    load_cad_scene(mesh, files=used)
+    folder = model_folder(mesh).resolve()
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in dict.fromkeys([mesh, *used]):  # each file once, the mesh first
+            archive.write(path, path.relative_to(folder).as_posix())
+    return out.getvalue()

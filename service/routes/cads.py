@@ -9,7 +9,14 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import FileResponse
 
-from service.cad_files import GLB_MEDIA_TYPE, cad_glb, cad_record, mesh_file
+from service.cad_files import (
+    GLB_MEDIA_TYPE,
+    ZIP_MEDIA_TYPE,
+    cad_glb,
+    cad_record,
+    cad_zip,
+    mesh_file,
+)
 from service.routes.deps import ServingDep
 from service.schemas import ErrorResponse
 
@@ -37,29 +44,33 @@ async def cad(synset: str, model_id: str, serving: ServingDep) -> dict:
 
 @router.get(
     "/cads/{synset}/{model_id}/mesh",
-    summary="the CAD's mesh: its OBJ file, or one GLB with its materials and textures",
+    summary="the CAD's mesh: its OBJ file, one GLB with its materials and textures, or a ZIP "
+    "of the OBJ with its MTL and textures",
     response_class=FileResponse,
     responses={
-        200: {"content": {"model/obj": {}, GLB_MEDIA_TYPE: {}},
+        200: {"content": {"model/obj": {}, GLB_MEDIA_TYPE: {}, ZIP_MEDIA_TYPE: {}},
               "description": "`format=obj`: the catalog's OBJ file; `format=glb`: one self-contained "
-                             "binary glTF (geometry, materials, textures embedded)"},
+                             "binary glTF (geometry, materials, textures embedded); `format=zip`: "
+                             "the OBJ with its MTL and textures at their paths in the model folder"},
         404: {"model": ErrorResponse, "description": "no such CAD, or its mesh is not available"},
-        422: {"model": ErrorResponse, "description": "`format` is neither `obj` nor `glb`"},
+        422: {"model": ErrorResponse, "description": "`format` is not `obj`, `glb` or `zip`"},
         503: {"model": ErrorResponse, "description": "no index loaded yet"},
     },
 )
 async def cad_mesh(
     synset: str, model_id: str, serving: ServingDep,
-    format: Annotated[Literal["obj", "glb"], Query(
+    format: Annotated[Literal["obj", "glb", "zip"], Query(
         description="`obj`: the file as the catalog has it; `glb`: one file with the materials "
-        "and textures the catalog has for it (real ShapeNet: MTL + images) embedded")] = "obj",
+        "and textures the catalog has for it (real ShapeNet: MTL + images) embedded; `zip`: the "
+        "OBJ with its MTL and textures")] = "obj",
 ) -> Response:
     rec = _record(serving, synset, model_id)
-    if format == "glb":
+    if format != "obj":
         # reading the OBJ and its textures takes tens of milliseconds: off the event loop
-        data = await asyncio.to_thread(cad_glb, serving, rec)
-        name = f"{rec.synset}_{rec.model_id}.glb"
-        return Response(data, media_type=GLB_MEDIA_TYPE,
+        build, media_type = (cad_glb, GLB_MEDIA_TYPE) if format == "glb" else (cad_zip, ZIP_MEDIA_TYPE)
+        data = await asyncio.to_thread(build, serving, rec)
+        name = f"{rec.synset}_{rec.model_id}.{format}"
+        return Response(data, media_type=media_type,
                         headers={"Content-Disposition": f'attachment; filename="{name}"'})
     # the recorded file, resolved on every request: a link swapped in later leads nowhere else
     path = mesh_file(serving, rec)

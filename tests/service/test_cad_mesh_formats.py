@@ -129,8 +129,38 @@ def test_a_texture_linked_out_of_the_model_folder_is_left_out(real_catalog, tmp_
     outside = tmp_path / "private.jpg"
     shutil.move(image, outside)
     os.symlink(outside, image)  # the model's texture now links out of its folder
-    glb = load_cad_scene(models / "model_normalized.obj").export(file_type="glb")
+    read: list = []
+    glb = load_cad_scene(models / "model_normalized.obj", files=read).export(file_type="glb")
     assert _embedded_images(glb) == []
+    assert read == [(models / "model_normalized.mtl").resolve()]  # what a ZIP would carry
     (models / texture).unlink()
     shutil.copy(outside, image)  # the same file inside the folder is embedded
     assert len(_embedded_images(load_cad_scene(models / "model_normalized.obj").export(file_type="glb"))) == 1
+
+
+def test_real_shapenet_zip_holds_the_obj_with_its_mtl_and_textures(make_client, real_catalog, tmp_path):
+    import zipfile
+
+    client = make_client(cad_root=real_catalog, cache_dir=tmp_path / "cache")
+    cad_id = TEXTURED[0]
+    folder = real_catalog / cad_id
+    r = client.get(f"/cads/{cad_id}/mesh", params={"format": "zip"})
+    assert r.status_code == 200 and r.headers["content-type"] == "application/zip"
+    archive = zipfile.ZipFile(io.BytesIO(r.content))
+    textures = _textures_of((folder / "models" / "model_normalized.mtl").read_text())
+    expected = {"models/model_normalized.obj", "models/model_normalized.mtl"} | {
+        os.path.normpath(os.path.join("models", t)) for t in textures}
+    assert set(archive.namelist()) == expected and archive.namelist()[0] == "models/model_normalized.obj"
+    for name in expected:
+        assert archive.read(name) == (folder / name).read_bytes(), name
+    # unpacked, the OBJ's references resolve: trimesh finds every texture (ShapeNet's `../images`
+    # lies beside `models/`, which trimesh's default resolver refuses to leave)
+    from trimesh.resolvers import FilePathResolver
+
+    out = tmp_path / "unpacked"
+    archive.extractall(out)
+    scene = trimesh.load(out / "models" / "model_normalized.obj", process=False,
+                         resolver=FilePathResolver(out / "models", allow_anywhere=True))
+    images = {id(g.visual.material.image) for g in scene.geometry.values()
+              if getattr(g.visual.material, "image", None) is not None}
+    assert len(images) == len(textures)
