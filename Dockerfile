@@ -13,7 +13,7 @@
 #   TORCH_WHEEL_DIR  optional folder, visible during the build (podman build -v DIR:DIR:ro),
 #                    holding the torch wheel; searched before TORCH_INDEX_URL
 #   EXTRAS           optional-dependency groups of pyproject.toml to install
-# Optional build secret `cacert` (a CA bundle for pip, e.g. behind a TLS-inspecting proxy):
+# Optional build secret `cacert` (a CA bundle for pip and npm, e.g. behind a TLS-inspecting proxy):
 #   podman build --secret id=cacert,src=/etc/ssl/certs/ca-certificates.crt ...
 
 ARG BASE_IMAGE=localhost/cadret-base:bookworm

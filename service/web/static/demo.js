@@ -178,8 +178,25 @@ function numbers(id, n) {
 }
 
 // ---------------------------------------------------------------- retrieval
-function pointsBase64() {
-  const bytes = new Uint8Array(new Float32Array(state.points).buffer);  // little-endian float32
+// the scan's points near a box: within a sphere holding the box and the service's crop padding
+// (2 of 28 voxels a side by default; up to 1/4 of the box fits), so the answer is that of the
+// whole scan, in a fraction of the bytes
+function pointsNear(matrix) {
+  const e = matrix.elements;  // column-major: the cube's half axes, then the centre
+  const cx = e[12], cy = e[13], cz = e[14];
+  const half2 = e[0] ** 2 + e[1] ** 2 + e[2] ** 2 + e[4] ** 2 + e[5] ** 2 + e[6] ** 2 + e[8] ** 2 + e[9] ** 2 + e[10] ** 2;
+  const r2 = 1.5 * 1.5 * half2;
+  const p = state.points, out = [];
+  for (let i = 0; i < p.length; i += 3) {
+    const dx = p[i] - cx, dy = p[i + 1] - cy, dz = p[i + 2] - cz;
+    if (dx * dx + dy * dy + dz * dz <= r2) out.push(p[i], p[i + 1], p[i + 2]);
+  }
+  // none near: one point far outside, so the service answers its 422 (no point in the box)
+  return new Float32Array(out.length ? out : [cx + 10 * (1 + Math.sqrt(r2)), cy, cz]);
+}
+
+function base64Of(floats) {
+  const bytes = new Uint8Array(floats.buffer);  // little-endian float32, as the API reads them
   let text = '';
   for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
   return btoa(text);
@@ -197,8 +214,8 @@ async function post(path, body) {
 
 async function retrieve() {
   const used = state.boxes.filter((b) => b.use);
-  const points = { base64: pointsBase64() };  // the whole scan: the service crops each box
-  const body = { objects: used.map((b) => ({ points, box: b.apiBox })), top_k: Number($('top-k').value) };
+  const body = { objects: used.map((b) => ({ points: { base64: base64Of(pointsNear(b.matrix)) }, box: b.apiBox })),
+                 top_k: Number($('top-k').value) };
   setState('retrieving', `retrieving CADs for ${used.length} objects…`);
   $('retrieve').disabled = true;
   try {
