@@ -188,8 +188,10 @@ def test_every_error_status_answered_is_declared(make_client, admin_client, doc,
     vox = helpers.cad_voxels(cad_db, cad_id)
     good = {"objects": [helpers.packed_object(vox.occupancy, vox.scale)]}
     answers.record(("/retrieve", "post"), admin_client.post("/retrieve", json={**good, "top_k": 10**6}))
-    answers.record(("/retrieve", "post"), admin_client.post(  # a body that is no gzip stream
-        "/retrieve", content=b"not gzip", headers={"content-type": "application/json", "content-encoding": "gzip"}))
+    for route in ("/retrieve", "/retrieve/scene"):  # a body that is no gzip stream
+        answers.record((route, "post"), admin_client.post(
+            route, content=b"not gzip", headers={"content-type": "application/json", "content-encoding": "gzip"}))
+    answers.record(("/cads/{synset}/{model_id}/mesh", "get"), admin_client.get(f"/cads/{cad_id}/mesh?format=stl"))
 
     async def broken(*args, **kwargs):
         raise RuntimeError("injected fault")
