@@ -1,30 +1,30 @@
-# cadret retrieval service: CPU-only image (CPU torch 2.13.0, faiss-cpu), non-root.
+# cadret retrieval service: CPU-only image (CPU torch 2.13.0, faiss-cpu), numeric non-root user.
 #
 # Normal Docker host (base image from a registry, CPU torch from the PyTorch CPU index):
-#   docker build --build-arg BASE_IMAGE=python:3.11-slim-bookworm -t cadret:latest .
-#   (or simply: docker compose up --build; see docs/DEPLOY.md)
+#   docker build -t cadret:latest .          (or: docker compose up --build; see docs/DEPLOY.md)
 # Hosts without registries for base images (the project's build machines):
 #   scripts/container_check.sh   # builds localhost/cadret-base:bookworm from Debian packages
+#   and passes --build-arg BASE_IMAGE=localhost/cadret-base:bookworm
+#
+# Every Python package, torch included, comes from requirements.lock: exact versions with their
+# sha256 hashes (pip --require-hashes), so two builds install the same files; `make lock`
+# refreshes it (docs/DEPLOY.md, "Lock file").
 #
 # Build arguments:
 #   BASE_IMAGE       any Debian bookworm image with python3.11 and `python3 -m venv`
-#   TORCH_SPEC       pip requirement for torch; the CPU build, never the CUDA one from PyPI
-#   TORCH_INDEX_URL  where TORCH_SPEC is found (the PyTorch CPU wheel index)
+#   TORCH_INDEX_URL  where the locked torch CPU wheel is found (the PyTorch CPU wheel index)
 #   TORCH_WHEEL_DIR  optional folder, visible during the build (podman build -v DIR:DIR:ro),
-#                    holding the torch wheel; searched before TORCH_INDEX_URL
-#   EXTRAS           optional-dependency groups of pyproject.toml to install
+#                    holding the torch wheel; searched instead of TORCH_INDEX_URL
 # Optional build secret `cacert` (a CA bundle for pip, e.g. behind a TLS-inspecting proxy):
 #   podman build --secret id=cacert,src=/etc/ssl/certs/ca-certificates.crt ...
 
-ARG BASE_IMAGE=localhost/cadret-base:bookworm
+ARG BASE_IMAGE=python:3.11-slim-bookworm
 
 # ---------------------------------------------------------------- build: the virtual env
 FROM ${BASE_IMAGE} AS build
 
-ARG TORCH_SPEC="torch==2.13.0+cpu"
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 ARG TORCH_WHEEL_DIR=
-ARG EXTRAS=service
 
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_NO_CACHE_DIR=1 \
@@ -33,27 +33,27 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
 RUN python3 -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
-# torch first and alone (the largest layer, rebuilt only when TORCH_SPEC changes), so that
-# the `torch>=2.3,<3` range of pyproject.toml is already satisfied and pulls nothing bigger
+# torch first and alone (the largest layer), its locked version and hash taken from the lock
+COPY requirements.lock /src/requirements.lock
 RUN --mount=type=secret,id=cacert \
     set -eu; \
     if [ -s /run/secrets/cacert ]; then export PIP_CERT=/run/secrets/cacert; fi; \
     if [ -n "$TORCH_WHEEL_DIR" ]; then set -- --find-links "$TORCH_WHEEL_DIR"; \
     else set -- --extra-index-url "$TORCH_INDEX_URL"; fi; \
-    pip install "$@" "$TORCH_SPEC"; \
+    python -c "import re; t = open('/src/requirements.lock').read(); \
+print(re.search(r'^torch==.*?(?=^\S|\Z)', t, re.M | re.S).group(0))" > /tmp/torch.txt; \
+    cat /tmp/torch.txt; \
+    pip install --require-hashes --no-deps --only-binary :all: "$@" -r /tmp/torch.txt; \
     python -c "import torch; assert not torch.version.cuda, torch.version.cuda; print('torch', torch.__version__)"
 
-# the remaining dependencies, read from pyproject.toml alone (a code change keeps this layer)
-COPY pyproject.toml /src/pyproject.toml
+# every other dependency, exactly as locked (torch is already there and stays)
 RUN --mount=type=secret,id=cacert \
     set -eu; \
     if [ -s /run/secrets/cacert ]; then export PIP_CERT=/run/secrets/cacert; fi; \
-    python -c "import sys, tomllib; p = tomllib.load(open('/src/pyproject.toml', 'rb'))['project']; \
-groups = [g for g in sys.argv[1].split(',') if g]; \
-print('\n'.join(p['dependencies'] + [r for g in groups for r in p['optional-dependencies'][g]]))" \
-        "$EXTRAS" > /tmp/requirements.txt; \
-    cat /tmp/requirements.txt; \
-    pip install "setuptools>=68" wheel -r /tmp/requirements.txt; \
+    if [ -n "$TORCH_WHEEL_DIR" ]; then set -- --find-links "$TORCH_WHEEL_DIR"; \
+    else set -- --extra-index-url "$TORCH_INDEX_URL"; fi; \
+    pip install --require-hashes --no-deps --only-binary :all: "$@" -r /src/requirements.lock; \
+    pip check; \
     python -c "import torch; assert not torch.version.cuda, 'a CUDA torch replaced the CPU one'"
 
 # the project itself (.dockerignore keeps only the packages, pyproject.toml and README.md);
@@ -76,7 +76,8 @@ LABEL org.opencontainers.image.title="cadret" \
       org.opencontainers.image.description="CAD retrieval for 3D scans: FAISS-backed HTTP service (CPU)" \
       org.opencontainers.image.licenses="MIT"
 
-# a fixed uid/gid, so that volume ownership is predictable across hosts
+# a fixed uid/gid, so that volume ownership is predictable across hosts; USER names them by
+# number, so that Kubernetes' runAsNonRoot can verify the image without reading /etc/passwd
 RUN groupadd --gid 10001 cadret \
     && useradd --uid 10001 --gid cadret --home-dir /var/lib/cadret \
                --no-create-home --shell /usr/sbin/nologin cadret \
@@ -99,7 +100,7 @@ ENV PATH=/opt/venv/bin:$PATH \
 
 VOLUME ["/var/lib/cadret"]
 WORKDIR /var/lib/cadret
-USER cadret:cadret
+USER 10001:10001
 EXPOSE 8000
 
 # ready = an index is loaded; the first start generates the database and builds the index

@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint bench clean
+.PHONY: install serve test lint bench clean lock
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,17 @@ serve: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# requirements.lock, the image's exact dependencies with hashes (Dockerfile): pyproject.toml's
+# service extra + requirements.in, for the image's Python 3.11 on x86_64 Linux; torch's CPU
+# wheel from TORCH_FIND_LINKS (a local wheel folder where there is one). Existing pins stay;
+# `make lock LOCK_ARGS=--upgrade` moves every package to its newest allowed version.
+TORCH_FIND_LINKS ?= $(if $(wildcard /opt/wheels/torch-*.whl),/opt/wheels,https://download.pytorch.org/whl/cpu/torch/)
+lock: $(STAMP)
+	$(BIN)/uv pip compile pyproject.toml requirements.in --extra service --generate-hashes \
+	    --python-version 3.11 --python-platform x86_64-manylinux_2_28 \
+	    --find-links $(TORCH_FIND_LINKS) --no-emit-find-links --native-tls \
+	    --custom-compile-command "make lock" $(LOCK_ARGS) -o requirements.lock
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -7,8 +7,8 @@ services:
     build:
       context: .
       args:
-        # a registry base image on a normal host; scripts/container_check.sh builds
-        # localhost/cadret-base:bookworm from Debian packages where none is reachable
+        # the Dockerfile's default; scripts/build_base_image.sh builds
+        # localhost/cadret-base:bookworm from Debian packages where no registry is reachable
         BASE_IMAGE: ${BASE_IMAGE:-python:3.11-slim-bookworm}
     image: ${CADRET_IMAGE:-cadret:latest}
     restart: unless-stopped
@@ -33,12 +33,23 @@ services:
       CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}
       CADRET_LOG_LEVEL: ${CADRET_LOG_LEVEL:-info}
       # passed through only when set in the shell or in .env (unset = the service default):
-      #   CADRET_ADMIN_TOKEN   unset: admin endpoints disabled
+      #   CADRET_ADMIN_TOKEN   unset: admin endpoints disabled (or the secret below)
       #   CADRET_CAD_ROOT      unset: the embedded 3,049-model synthetic database
       #   CADRET_ALLOWED_ROOTS folders an admin rebuild may read (e.g. /data)
       CADRET_ADMIN_TOKEN:
       CADRET_CAD_ROOT:
       CADRET_ALLOWED_ROOTS:
+      # the admin token as a compose secret instead (uncomment with `secrets:` below and at the
+      # end; the file holds the token, one line):
+      # CADRET_ADMIN_TOKEN_FILE: /run/secrets/cadret_admin_token
+    # secrets: [cadret_admin_token]
+    # hardening: nothing but the volume and /tmp is writable, no capability, no privilege gain
+    read_only: true
+    tmpfs:
+      # the Prometheus multiprocess files of `cadret serve` and Python's temporary files
+      - /tmp:size=256m,mode=1777
+    cap_drop: [ALL]
+    security_opt: [no-new-privileges:true]
     volumes:
       # generated default database, voxel and embedding caches, persisted index
       - cadret-data:/var/lib/cadret
@@ -52,9 +63,15 @@ services:
       retries: 3
       # the first start generates the database and builds the index before it is ready
       start_period: 15m
-    stop_grace_period: 30s
+    # longer than the supervisor's own drain (its processes finish their requests within
+    # 30 s, service/supervisor.py), so SIGKILL never cuts a drain short
+    stop_grace_period: 45s
     cpus: ${CADRET_CPUS:-2}
     mem_limit: ${CADRET_MEMORY:-4g}
 
 volumes:
   cadret-data:
+
+# secrets:
+#   cadret_admin_token:
+#     file: ./admin_token.txt

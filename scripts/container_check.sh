@@ -2,11 +2,15 @@
 # Builds the cadret image with podman and checks it end to end:
 #   1. the local base image (scripts/build_base_image.sh) when it is missing
 #   2. the image, from the repository's Dockerfile
-#   3. `cadret --help`, the user and the torch build inside the image
+#   3. `cadret --help`, the numeric user 10001:10001 and the torch build inside the image
 #   4. a cold start on a fresh volume (the default database is generated and the index
-#      built): waits for /health/ready, runs the image's HEALTHCHECK inside the container,
-#      sends one POST /retrieve and prints a summary of the answer, and checks that the
-#      server processes (one per core, at most 4) all answer
+#      built), hardened as docker-compose.yml runs it (read-only root file system with a
+#      tmpfs /tmp, every capability dropped, no-new-privileges, the admin token read from a
+#      file, CADRET_ADMIN_TOKEN_FILE): waits for /health/ready, checks that the service runs
+#      as uid 10001 and cannot write its root file system, runs the image's HEALTHCHECK
+#      inside the container, sends one POST /retrieve and prints a summary of the answer,
+#      lists the index versions with the admin token, and checks that the server processes
+#      (one per core, at most 4) all answer
 #   5. a warm start on the same volume: ready again, the same answer
 #   6. cleanup (container and volume; the images stay as build cache)
 # and prints the timings of every step.
@@ -39,6 +43,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 IMAGE="${IMAGE:-localhost/cadret:latest}"
 BASE_IMAGE="${BASE_IMAGE:-localhost/cadret-base:bookworm}"
+SERVICE_UID=10001  # the Dockerfile's USER
 BUILD_BASE="${BUILD_BASE:-1}"
 PORT="${PORT:-18000}"
 NETWORK="${NETWORK:-publish}"
@@ -133,9 +138,12 @@ run_once=("${PODMAN[@]}" run --rm --ulimit host --network none "$IMAGE")
 "${run_once[@]}" cadret --help > "$work/help.txt" || fail "cadret --help failed in the image"
 grep -q "serve" "$work/help.txt" || fail "cadret --help lists no 'serve'"
 log "cadret --help inside the image: OK ($(grep -c . "$work/help.txt") lines)"
-user="$("${run_once[@]}" id -u)"
-[[ "$user" != 0 ]] || fail "the image runs as root"
-log "runs as uid $user"
+image_user="$("${PODMAN[@]}" image inspect --format '{{.Config.User}}' "$IMAGE")"
+[[ "$image_user" == "$SERVICE_UID:$SERVICE_UID" ]] \
+    || fail "the image's USER is '$image_user', not the numeric $SERVICE_UID:$SERVICE_UID"
+user="$("${run_once[@]}" id -u):$("${run_once[@]}" id -g)"
+[[ "$user" == "$SERVICE_UID:$SERVICE_UID" ]] || fail "the image runs as $user, not $SERVICE_UID:$SERVICE_UID"
+log "image USER $image_user; runs as uid:gid $user"
 t0=$(now)
 "${run_once[@]}" python -c "import torch, faiss, fastapi; assert not torch.version.cuda; print('torch', torch.__version__, '(CPU), faiss', faiss.__version__)"
 record "container run: import torch+faiss" "$(since "$t0")"
@@ -152,6 +160,15 @@ case $NETWORK in
     *) fail "NETWORK must be publish or host, not $NETWORK" ;;
 esac
 "${PODMAN[@]}" volume create "$volume" >/dev/null
+# the admin token as a secret file, readable by the service user only through the bind mount
+token="check-$(od -An -N8 -tx1 /dev/urandom | tr -d ' \n')"
+printf '%s\n' "$token" > "$work/admin_token"
+chmod 0644 "$work/admin_token"
+# what docker-compose.yml sets: read-only root, tmpfs /tmp, no capabilities, no privilege gain
+harden=(--read-only --read-only-tmpfs=false --tmpfs /tmp:rw,size=256m,mode=1777
+        --cap-drop ALL --security-opt no-new-privileges
+        -v "$work/admin_token:/run/secrets/cadret_admin_token:ro"
+        -e CADRET_ADMIN_TOKEN_FILE=/run/secrets/cadret_admin_token)
 
 start_service() {  # $1: label
     log "$1 start: container $name, volume $volume -> /var/lib/cadret"
@@ -159,12 +176,19 @@ start_service() {  # $1: label
     t0=$(now)
     # podman schedules the HEALTHCHECK with systemd timers; without systemd it logs an error
     # and schedules nothing, so the check is run by hand below (`podman healthcheck run`)
-    "${PODMAN[@]}" run -d --name "$name" --ulimit host "${net[@]}" \
+    "${PODMAN[@]}" run -d --name "$name" --ulimit host "${net[@]}" "${harden[@]}" \
         -v "$volume:/var/lib/cadret" "${run_args[@]}" "$IMAGE" >/dev/null
     python3 "$repo/scripts/container_probe.py" wait --port "$PORT" --timeout "$READY_TIMEOUT" --stall "$STALL_TIMEOUT" \
         --alive-cmd "${PODMAN[*]} container inspect --format {{.State.Running}} $name" \
         || { service_log; fail "$1 start: not ready"; }
     record "$1 start to /health/ready" "$(since "$t0")"
+    local uid
+    uid="$("${PODMAN[@]}" exec "$name" id -u)"
+    [[ "$uid" == "$SERVICE_UID" ]] || fail "$1 start: the service runs as uid $uid"
+    if "${PODMAN[@]}" exec "$name" sh -c 'touch /opt/venv/.w || touch /.w' 2>/dev/null; then
+        fail "$1 start: the root file system is writable"
+    fi
+    log "$1 start: the service runs as uid $uid on a read-only root file system"
     # the image's own HEALTHCHECK command, executed by podman inside the container
     "${PODMAN[@]}" healthcheck run "$name" \
         || fail "$1 start: the image's HEALTHCHECK failed inside the container"
@@ -173,6 +197,8 @@ start_service() {  # $1: label
     python3 "$repo/scripts/container_probe.py" retrieve --port "$PORT" --out "$work/$1.json" \
         || { service_log; fail "$1 start: POST /retrieve failed"; }
     record "$1 first POST /retrieve" "$(since "$t0")"
+    python3 "$repo/scripts/container_probe.py" versions --port "$PORT" --token-file "$work/admin_token" \
+        || { service_log; fail "$1 start: GET /index/versions with the token file's token failed"; }
     python3 "$repo/scripts/container_probe.py" processes --port "$PORT" --expect "$EXPECT_PROCESSES" \
         || { service_log; fail "$1 start: fewer than $EXPECT_PROCESSES server processes answered"; }
     log "$1 start: service log (health probes left out):"
@@ -181,7 +207,8 @@ start_service() {  # $1: label
 
 start_service cold
 if [[ $SKIP_WARM != 1 ]]; then
-    "${PODMAN[@]}" stop -t 20 "$name" >/dev/null
+    # the compose stop_grace_period: more than the supervisor's 30 s drain
+    "${PODMAN[@]}" stop -t 45 "$name" >/dev/null
     start_service warm
     python3 "$repo/scripts/container_probe.py" same "$work/cold.json" "$work/warm.json" \
         || fail "the warm start answers differently from the cold one"

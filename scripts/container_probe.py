@@ -9,6 +9,9 @@
     container_probe.py retrieve --port P --out FILE
         one POST /retrieve with a 32^3 voxel grid (a box-shaped solid, bit-packed base64,
         with its scale); checks the answer's shape, prints a summary, saves it to FILE.
+    container_probe.py versions --port P --token-file FILE
+        GET /index/versions with the admin token read from FILE; checks that exactly one
+        version is live and that it is the one /health/ready serves.
     container_probe.py same A.json B.json
         exits 1 unless two saved answers give the same CAD ids in the same order.
 """
@@ -155,6 +158,25 @@ def processes(port: int, expect: int, tries: int = 60) -> int:
     return 0 if len(pids) >= expect else 1
 
 
+def versions(port: int, token_file: str) -> int:
+    """Lists the index versions as the admin (the token the service read from its file)."""
+    with open(token_file) as handle:
+        token = handle.read().strip()
+    request = urllib.request.Request(f"http://127.0.0.1:{port}/index/versions",
+                                     headers={"Authorization": f"Bearer {token}"})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            listed = json.load(response)
+    except urllib.error.HTTPError as exc:
+        print(f"versions: {exc.code} {exc.read()[:300]!r}")
+        return 1
+    live = [v["version"] for v in listed["versions"] if v["live"]]
+    status, text = _get(f"http://127.0.0.1:{port}/health/ready", 5)
+    served = json.loads(text).get("index_version") if status == 200 else None
+    print(f"versions: {listed['count']} stored, live {live}, served {served}")
+    return 0 if len(live) == 1 and live[0] == served else 1
+
+
 def same(path_a: str, path_b: str) -> int:
     """Compares the CAD ids of two saved answers."""
     ids = []
@@ -182,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     p_proc = sub.add_parser("processes")
     p_proc.add_argument("--port", type=int, required=True)
     p_proc.add_argument("--expect", type=int, default=1)
+    p_versions = sub.add_parser("versions")
+    p_versions.add_argument("--port", type=int, required=True)
+    p_versions.add_argument("--token-file", required=True)
     p_same = sub.add_parser("same")
     p_same.add_argument("a")
     p_same.add_argument("b")
@@ -192,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         return retrieve(args.port, args.out)
     if args.verb == "processes":
         return processes(args.port, args.expect)
+    if args.verb == "versions":
+        return versions(args.port, args.token_file)
     return same(args.a, args.b)
 
 
