@@ -8,11 +8,17 @@ Layout of a store root::
     <root>/versions/<version>/idmap.json     [CadRecord.to_json(), ...] in row order
     <root>/versions/<version>/grids.npy      (N, R^3 / 8) uint8 bit-packed CAD surface shells (re-ranking)
     <root>/versions/<version>/manifest.json  hashes, count, dimension, checksums of the above
+    <root>/PINS                          JSON list of pinned versions (pruning keeps them)
 
 A version folder is written under a temporary name, every file fsynced, then renamed into
 place; only then does `CURRENT` move to it. A crash at any point leaves the previous
 version live. `load` verifies every checksum before parsing anything, so a damaged file
 raises `IndexCorruptError` naming it and is never loaded.
+
+Versions are the aliases an operator works with: `describe_versions` lists them, `set_current`
+makes any complete one live (a rollback; the processes of a service follow `CURRENT`), `pin`
+keeps one through pruning, `snapshot` / `import_snapshot` move one between stores as a
+self-checking archive (readers/snapshot.py) that is verified before it is adopted.
 """
 
 from __future__ import annotations
@@ -21,10 +27,13 @@ import datetime as _dt
 import io
 import json
 import os
+import re
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -32,11 +41,21 @@ from cadret.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
 from cadret.digest import sha256_bytes
 from cadret.locks import locked
 from index.faiss_index import CadIndex, CadRecord
+from readers.snapshot import (
+    SnapshotError,
+    read_snapshot,
+    snapshot_members,
+    snapshot_size,
+    stream_snapshot,
+)
 
 # 2: the bit-packed CAD grids re-ranking reads; 3: those grids are surface shells (an older
 # version is rebuilt from the caches)
 STORE_FORMAT = 3
 FILES: tuple[str, ...] = ("index.faiss", "embeddings.npy", "idmap.json", "grids.npy")
+SNAPSHOT_KIND = "index-version"  # what readers.snapshot records as the archive's kind
+# the names `save` gives versions (and all an imported snapshot may use): no path, no dot first
+VERSION_NAME = re.compile(r"[0-9A-Za-z][0-9A-Za-z_-]{0,79}")
 
 
 class IndexCorruptError(Exception):
@@ -102,6 +121,17 @@ class Manifest:
         if missing:
             raise ValueError(f"manifest lacks field(s) {missing}")
         return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass(frozen=True)
+class VersionInfo:
+    """One version of a store as an operator sees it (``IndexStore.describe_versions``)."""
+
+    version: str
+    live: bool  # `CURRENT` names it
+    pinned: bool
+    manifest: Manifest | None  # None when its manifest does not parse
+    problem: str | None = None  # why the manifest does not parse
 
 
 @dataclass(frozen=True)
@@ -232,8 +262,10 @@ class IndexStore:
             self._prune(version)
 
     def _prune(self, current: str) -> None:
-        """Deletes old versions beyond ``keep`` (never the current one) and stale temp folders."""
-        versions = [v for v in self.list_versions() if v != current]
+        """Deletes old versions beyond ``keep`` (never the current one nor a pinned one; pins
+        do not count against ``keep``) and stale temp folders."""
+        pinned = self.pinned()
+        versions = [v for v in self.list_versions() if v != current and v not in pinned]
         for old in versions[: max(0, len(versions) - (self.keep - 1))]:
             shutil.rmtree(self.versions_dir / old, ignore_errors=True)
         for tmp in self.versions_dir.glob(".tmp-*"):
@@ -258,7 +290,22 @@ class IndexStore:
         version = version or self.current_version()
         if version is None:
             raise FileNotFoundError(f"{self.current_file}: no index has been built yet")
-        folder = self.versions_dir / version
+        return self._read_folder(
+            self.versions_dir / version,
+            expected_checkpoint_hash=expected_checkpoint_hash,
+            expected_catalog_hash=expected_catalog_hash,
+            expected_index_type=expected_index_type,
+        )
+
+    @staticmethod
+    def _read_folder(
+        folder: Path,
+        *,
+        expected_checkpoint_hash: str | None = None,
+        expected_catalog_hash: str | None = None,
+        expected_index_type: str | None = None,
+    ) -> StoredIndex:
+        """Returns the verified index of a version folder (``load``'s checks, any folder)."""
         manifest_path = folder / "manifest.json"
         try:
             manifest = Manifest.from_json(manifest_path.read_text(encoding="utf-8"))
@@ -317,3 +364,123 @@ class IndexStore:
         except ValueError as exc:
             raise IndexCorruptError(folder / "index.faiss", str(exc)) from None
         return StoredIndex(manifest=manifest, index=index, path=folder)
+
+    # -------------------------------------------------- versions, pins, snapshots (operators)
+    @property
+    def pins_file(self) -> Path:
+        return self.root / "PINS"
+
+    def pinned(self) -> set[str]:
+        """Returns the pinned versions (an unreadable PINS file pins nothing, and says so)."""
+        try:
+            data = json.loads(self.pins_file.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return set()
+        except (OSError, ValueError) as exc:
+            import logging
+
+            logging.getLogger("cadret.index").warning("%s does not parse (%s): no version pinned",
+                                                      self.pins_file, exc)
+            return set()
+        return {v for v in data if isinstance(v, str)} if isinstance(data, list) else set()
+
+    def _require_version(self, version: str) -> Path:
+        """Returns the folder of a complete version; KeyError (naming it) otherwise."""
+        folder = self.versions_dir / version
+        if not VERSION_NAME.fullmatch(version) or not (folder / "manifest.json").is_file():
+            raise KeyError(f"no version {version!r} in {self.root}")
+        return folder
+
+    def pin(self, version: str, pinned: bool = True) -> None:
+        """Pins ``version`` (pruning keeps it) or, with ``pinned=False``, unpins it.
+
+        Raises KeyError when pinning a version the store does not hold (unpinning one that is
+        gone is allowed: it clears a stale pin)."""
+        with self._locked():
+            pins = self.pinned()
+            if pinned:
+                self._require_version(version)
+                pins.add(version)
+            else:
+                pins.discard(version)
+            write_text_atomic(self.pins_file, json.dumps(sorted(pins)) + "\n")
+
+    def describe_versions(self) -> list[VersionInfo]:
+        """Returns every complete version, oldest first, with its manifest and live/pin flags."""
+        current, pins = self.current_version(), self.pinned()
+        out = []
+        for version in self.list_versions():
+            path = self.versions_dir / version / "manifest.json"
+            manifest, problem = None, None
+            try:
+                manifest = Manifest.from_json(path.read_text(encoding="utf-8"))
+            except FileNotFoundError:
+                continue  # being deleted by a prune, or no version at all
+            except (OSError, ValueError, TypeError, UnicodeDecodeError) as exc:
+                problem = f"{path}: does not parse ({exc})"
+            out.append(VersionInfo(version, version == current, version in pins, manifest, problem))
+        return out
+
+    def snapshot(self, version: str) -> tuple[int, Iterator[bytes]]:
+        """Returns (byte length, chunks) of a self-checking archive of ``version``.
+
+        The version's files are checked against its manifest first, so a damaged version is
+        never exported. Raises KeyError (no such version), IndexCorruptError (damaged)."""
+        folder = self._require_version(version)
+        stored = self._read_folder(folder)  # every checksum, and that the files parse
+        names = ("manifest.json", *FILES)
+        members = snapshot_members({n: folder / n for n in names})
+        for member in members:
+            meta = stored.manifest.files.get(member.name)
+            if meta is not None and meta["sha256"] != member.sha256:
+                raise IndexCorruptError(member.path, "changed since it was verified")
+        info = {"version": version, "store_format": STORE_FORMAT, "count": stored.manifest.count,
+                "checkpoint_hash": stored.manifest.checkpoint_hash,
+                "catalog_hash": stored.manifest.catalog_hash}
+        return snapshot_size(SNAPSHOT_KIND, info, members), stream_snapshot(SNAPSHOT_KIND, info, members)
+
+    def import_snapshot(self, source: Path | BinaryIO, max_bytes: int | None = None) -> tuple[Manifest, bool]:
+        """Verifies the snapshot archive ``source`` and adds its version to the store (not
+        live: ``set_current`` makes it so). Returns (its manifest, True when it was added;
+        False when the store already held that version with the same files).
+
+        Raises:
+            SnapshotError: "foreign" (no snapshot of an index version, another store format)
+                or "damaged" (checksums, sizes, members; files that do not load as an index).
+            FileExistsError: the store holds another version of that name.
+        """
+        self.versions_dir.mkdir(parents=True, exist_ok=True)
+        # beside versions/ (one file system for the rename), out of reach of `_prune`
+        tmp = self.root / ".imports" / f"{os.getpid()}-{os.urandom(4).hex()}"
+        tmp.mkdir(parents=True)
+        try:
+            meta = read_snapshot(source, SNAPSHOT_KIND, tmp, max_bytes)
+            if meta.get("store_format") != STORE_FORMAT:
+                raise SnapshotError("foreign", f"a snapshot of store format {meta.get('store_format')!r}; "
+                                    f"this store reads format {STORE_FORMAT}")
+            version = meta.get("version")
+            if not isinstance(version, str) or not VERSION_NAME.fullmatch(version):
+                raise SnapshotError("damaged", f"the snapshot names no usable version ({version!r})")
+            try:
+                stored = self._read_folder(tmp)
+            except (IndexCorruptError, IndexMismatchError) as exc:
+                member = Path(exc.path).name
+                raise SnapshotError("damaged", f"{member}: {str(exc).split(': ', 1)[-1]}", member) from None
+            if stored.manifest.version != version:
+                raise SnapshotError("damaged", f"manifest.json names version {stored.manifest.version!r}, "
+                                    f"the snapshot {version!r}", "manifest.json")
+            with self._locked():
+                final = self.versions_dir / version
+                if (final / "manifest.json").is_file():
+                    if Manifest.from_json((final / "manifest.json").read_text("utf-8")).files != stored.manifest.files:
+                        raise FileExistsError(f"the store already holds another version named {version!r}")
+                    return stored.manifest, False
+                for name in os.listdir(tmp):
+                    with open(tmp / name, "rb") as handle:  # durable before the rename, as `save`
+                        os.fsync(handle.fileno())
+                fsync_dir(tmp)
+                os.replace(tmp, final)
+                fsync_dir(self.versions_dir)
+            return stored.manifest, True
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)

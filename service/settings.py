@@ -16,7 +16,7 @@ import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from cadret.paths import default_cache_dir
@@ -59,6 +59,21 @@ class Settings(BaseSettings):
     )
     admin_token: SecretStr | None = Field(
         None, description="bearer token of the admin endpoints; unset: admin endpoints disabled"
+    )
+    admin_token_file: Path | None = Field(
+        None,
+        description="a file holding the admin token (Docker / compose secrets, "
+        "/run/secrets/...), read once at start; instead of ADMIN_TOKEN, never with it",
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="browser origins allowed to call the API (CORS; comma-separated or a JSON "
+        "list, `*` for any); unset: no CORS headers, browsers keep other origins out",
+    )
+    max_snapshot_bytes: int = Field(
+        4 * 1024**3, ge=1024,
+        description="largest index snapshot `POST /index/snapshots` accepts (streamed to disk, "
+        "not held in memory); MAX_BODY_BYTES bounds every other body",
     )
     allowed_roots: Annotated[list[Path], NoDecode] = Field(
         default_factory=list,
@@ -124,6 +139,19 @@ class Settings(BaseSettings):
         1.0, gt=0.0, le=60.0, description="how often a process of a session checks the store's CURRENT"
     )
 
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value):
+        # commas only: an origin holds a colon (os.pathsep)
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [p.strip().rstrip("/") for p in text.split(",") if p.strip()]
+        return value
+
     @field_validator("allowed_roots", mode="before")
     @classmethod
     def _split_roots(cls, value):
@@ -138,6 +166,23 @@ class Settings(BaseSettings):
             parts = [p for chunk in text.split(",") for p in chunk.split(os.pathsep)]
             return [p.strip() for p in parts if p.strip()]
         return value
+
+    @model_validator(mode="after")
+    def _read_admin_token_file(self) -> Settings:
+        # read here, once: every consumer keeps reading `admin_token` alone
+        if self.admin_token_file is None:
+            return self
+        if self.admin_token is not None:
+            raise ValueError("CADRET_ADMIN_TOKEN and CADRET_ADMIN_TOKEN_FILE are both set: set one")
+        try:
+            token = self.admin_token_file.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"CADRET_ADMIN_TOKEN_FILE {self.admin_token_file}: cannot read it ({exc})") from None
+        if not token or "\n" in token:
+            raise ValueError(f"CADRET_ADMIN_TOKEN_FILE {self.admin_token_file}: expected the token "
+                             "alone on one line")
+        object.__setattr__(self, "admin_token", SecretStr(token))  # the model is frozen
+        return self
 
     @property
     def workers_per_process(self) -> int:
