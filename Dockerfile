@@ -33,7 +33,8 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
 RUN python3 -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 
-# torch first and alone (the largest layer), its locked version and hash taken from the lock
+# torch first and alone (the largest layer), its locked version and hash taken from the lock;
+# its dependencies come with the others (--no-deps: only what the lock names is installed)
 COPY requirements.lock /src/requirements.lock
 RUN --mount=type=secret,id=cacert \
     set -eu; \
@@ -43,8 +44,7 @@ RUN --mount=type=secret,id=cacert \
     python -c "import re; t = open('/src/requirements.lock').read(); \
 print(re.search(r'^torch==.*?(?=^\S|\Z)', t, re.M | re.S).group(0))" > /tmp/torch.txt; \
     cat /tmp/torch.txt; \
-    pip install --require-hashes --no-deps --only-binary :all: "$@" -r /tmp/torch.txt; \
-    python -c "import torch; assert not torch.version.cuda, torch.version.cuda; print('torch', torch.__version__)"
+    pip install --require-hashes --no-deps --only-binary :all: "$@" -r /tmp/torch.txt
 
 # every other dependency, exactly as locked (torch is already there and stays)
 RUN --mount=type=secret,id=cacert \
@@ -54,7 +54,7 @@ RUN --mount=type=secret,id=cacert \
     else set -- --extra-index-url "$TORCH_INDEX_URL"; fi; \
     pip install --require-hashes --no-deps --only-binary :all: "$@" -r /src/requirements.lock; \
     pip check; \
-    python -c "import torch; assert not torch.version.cuda, 'a CUDA torch replaced the CPU one'"
+    python -c "import torch; assert not torch.version.cuda, torch.version.cuda; print('torch', torch.__version__)"
 
 # the project itself (.dockerignore keeps only the packages, pyproject.toml and README.md);
 # torch's headers, CMake files, C++ test executables and protoc serve only C++ builds and

@@ -18,6 +18,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
@@ -25,7 +26,10 @@ from service.defaults import resolve_cad_root, resolve_checkpoint
 from service.errors import register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager
+from service.request_id import HEADER as REQUEST_ID_HEADER
+from service.request_id import RequestIdMiddleware
 from service.routes import ROUTERS
+from service.routes.index import SNAPSHOTS_PATH
 from service.routes.retrieve import request_schemas
 from service.serving_index import build_serving_index, load_serving_version
 from service.session import IndexFollower, claim_current, session_owns_current, startup_lock
@@ -137,12 +141,16 @@ def _startup(app: FastAPI) -> None:
 
 
 class ServiceApp(FastAPI):
-    """The FastAPI app with the service's own outer ASGI layers: metrics (outermost, so they
-    see every response, 413s included) and the body limit, in front of FastAPI's own stack."""
+    """The FastAPI app with the service's own outer ASGI layers: the request id (outermost, so
+    every answer carries it), metrics (they see every response, 413s included) and the body
+    limit (snapshot uploads have their own), in front of FastAPI's own stack."""
 
     def build_middleware_stack(self):
-        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=self.state.settings.max_body_bytes)
-        return MetricsMiddleware(stack, metrics=self.state.metrics)
+        settings = self.state.settings
+        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes,
+                                    per_path={SNAPSHOTS_PATH: (settings.max_snapshot_bytes,
+                                                               "CADRET_MAX_SNAPSHOT_BYTES")})
+        return RequestIdMiddleware(MetricsMiddleware(stack, metrics=self.state.metrics, routes=self.router.routes))
 
     def openapi(self) -> dict:
         if self.openapi_schema is None:
@@ -185,6 +193,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
             max_batch=settings.max_batch,
             max_wait_ms=settings.max_wait_ms,
             on_batch=lambda n, s: (metrics.batch_size.observe(n), metrics.batch_seconds.observe(s)),
+            on_timing=metrics.observe_encoder,
             thread_init=lambda: configure_threads(settings),
             workers=settings.workers_per_process,
             pin_threads=thread_pinner(settings),
@@ -220,6 +229,16 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     app.state.startup = StartupState()
     app.state.freeze_gc = bool(freeze_gc)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
+    metrics.watch_jobs(app.state.jobs.files.states)
+    if settings.cors_origins:  # opt-in: without it browsers keep other origins' pages out
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "HEAD", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", REQUEST_ID_HEADER.decode()],
+            expose_headers=[REQUEST_ID_HEADER.decode(), "Location"],
+            max_age=600,
+        )
     register_error_handlers(app)
     for router in ROUTERS:
         app.include_router(router)

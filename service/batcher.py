@@ -64,20 +64,24 @@ class _Item:
     scale: np.ndarray  # (n, 3) float32
     future: asyncio.Future = field(repr=False)
     search: SearchParams | None = None
+    queued: float = field(default_factory=time.perf_counter)  # when it entered the queue
 
 
 def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale: np.ndarray,
-                      items: list[_Item], pin_threads: Callable[[str], None] | None = None) -> list:
+                      items: list[_Item], pin_threads: Callable[[str], None] | None = None) -> tuple[list, float]:
     """Runs in the encoder thread: one encoder call, then the items' searches, unfiltered ones
     grouped into one call per (index, k). Returns per item its embeddings, or
-    (embeddings, scores, rows) when it asked for a search, or the exception its search raised.
+    (embeddings, scores, rows) when it asked for a search, or the exception its search raised;
+    and the seconds the encoder call alone took.
 
     ``pin_threads("encoder")`` / ``pin_threads("search")`` run before each part: torch and
     FAISS share the calling thread's OpenMP thread count (a torch call resets what
     faiss.omp_set_num_threads set), so each is pinned right before it runs."""
     if pin_threads is not None:
         pin_threads("encoder")
+    start = time.perf_counter()
     emb = embed_fn(encoder, occ, scale)
+    encode_seconds = time.perf_counter() - start
     if pin_threads is not None and any(i.search is not None for i in items):
         pin_threads("search")
     bounds = list(itertools.accumulate((len(i.occupancy) for i in items), initial=0))
@@ -108,7 +112,7 @@ def _embed_and_search(embed_fn: EmbedFn, encoder: object, occ: np.ndarray, scale
             n = len(out[j])
             out[j] = (out[j], scores[start:start + n], rows[start:start + n])
             start += n
-    return out
+    return out, encode_seconds
 
 
 INLINE_YIELDS = 2
@@ -124,6 +128,8 @@ class MicroBatcher:
         max_wait_ms: how long a free worker waits for more requests when what is queued is less
             than ``max_batch`` objects (0: take what is queued and go).
         on_batch: called with (objects, seconds) after each encoder call (metrics).
+        on_timing: called with (queue waits of the batch's requests, seconds of the encoder's
+            forward pass alone) after each encoder call (metrics: queue vs compute time).
         thread_init: run once in each encoder thread (thread counts are per thread in OpenMP).
         workers: encoder threads, i.e. encoder calls that may run at the same time; 0: no
             thread, the encoder runs in the event loop's own thread (module docstring, "Inline").
@@ -136,6 +142,7 @@ class MicroBatcher:
         max_batch: int = 64,
         max_wait_ms: float = 0.0,
         on_batch: Callable[[int, float], None] | None = None,
+        on_timing: Callable[[list[float], float], None] | None = None,
         thread_init: Callable[[], None] | None = None,
         workers: int = 1,
         pin_threads: Callable[[str], None] | None = None,
@@ -150,6 +157,7 @@ class MicroBatcher:
         self.max_batch = int(max_batch)
         self.max_wait = float(max_wait_ms) / 1000.0
         self.on_batch = on_batch
+        self.on_timing = on_timing
         self.workers = int(workers)
         self.pin_threads = pin_threads
         self.calls = 0  # encoder calls made (for tests and benchmarks)
@@ -268,7 +276,7 @@ class MicroBatcher:
         return batch
 
     async def _call(self, loop: asyncio.AbstractEventLoop, live: list[_Item], occ: np.ndarray,
-                    scale: np.ndarray) -> list:
+                    scale: np.ndarray) -> tuple[list, float]:
         if self.inline:
             return _embed_and_search(self.embed_fn, live[0].encoder, occ, scale, live, self.pin_threads)
         return await loop.run_in_executor(self._executor, _embed_and_search, self.embed_fn, live[0].encoder,
@@ -281,8 +289,10 @@ class MicroBatcher:
         occ = np.concatenate([i.occupancy for i in live], axis=0)  # (B, R, R, R)
         scale = np.concatenate([i.scale for i in live], axis=0)  # (B, 3)
         start = time.perf_counter()
+        # observed once the call succeeds: a request retried alone counts its whole wait, once
+        waits = [start - i.queued for i in live]
         try:
-            results = await self._call(loop, live, occ, scale)
+            results, encode_seconds = await self._call(loop, live, occ, scale)
         except Exception as exc:
             if len(live) == 1:
                 live[0].future.done() or live[0].future.set_exception(exc)
@@ -294,6 +304,8 @@ class MicroBatcher:
         self.calls += 1
         if self.on_batch is not None:
             self.on_batch(len(occ), time.perf_counter() - start)
+        if self.on_timing is not None:
+            self.on_timing(waits, encode_seconds)
         for item, result in zip(live, results, strict=True):
             if item.future.done():
                 continue

@@ -13,9 +13,12 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from geometry import MeshLoadError
 from index.store import IndexCorruptError, IndexMismatchError
+from readers.snapshot import SnapshotError
+from service.request_id import current_request_id
 
 log = logging.getLogger("cadret.service")
 
@@ -119,6 +122,20 @@ class JobRunningError(ServiceError):
     code = "rebuild_running"
 
 
+class VersionUnusableError(ServiceError):
+    """A stored index version that cannot go live here (damaged, or its checkpoint is gone)."""
+
+    status = 409
+    code = "version_unusable"
+
+
+class VersionConflictError(ServiceError):
+    """An uploaded snapshot names a version the store holds with other files."""
+
+    status = 409
+    code = "version_conflict"
+
+
 def format_loc(loc: tuple | list) -> str:
     """Returns a pydantic location as ``objects[0].box.extents`` (union tags dropped)."""
     parts: list[str] = []
@@ -172,10 +189,17 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        if exc.status_code == 405:
+            return method_not_allowed(request)
+        code = {404: "not_found"}.get(exc.status_code, "http_error")
         response = error_json(exc.status_code, code, str(exc.detail))
-        response.headers.update(exc.headers or {})  # a 405's Allow
+        response.headers.update(exc.headers or {})
         return response
+
+    @app.exception_handler(SnapshotError)
+    async def _snapshot_error(request: Request, exc: SnapshotError) -> JSONResponse:
+        detail = [{"field": "body", "member": exc.member, "message": str(exc)}]
+        return error_json(422, f"snapshot_{exc.problem}", f"body: {exc}", "body", details=detail)
 
     @app.exception_handler(MeshLoadError)
     async def _mesh_error(request: Request, exc: MeshLoadError) -> JSONResponse:
@@ -183,11 +207,28 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def _internal_error(request: Request, exc: Exception) -> JSONResponse:
-        log.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        log.error("%s %s failed (request %s)", request.method, request.url.path, current_request_id(),
+                  exc_info=exc)
         return internal_error_response()
 
     @app.exception_handler(IndexCorruptError)
     @app.exception_handler(IndexMismatchError)
     async def _index_error(request: Request, exc: Exception) -> JSONResponse:
-        log.error("index error: %s", exc)
+        log.error("index error (request %s): %s", current_request_id(), exc)
         return error_json(503, "index_unavailable", str(exc))
+
+
+def method_not_allowed(request: Request) -> JSONResponse:
+    """Returns the 405 for ``request`` with ``Allow`` listing the methods of every route of its
+    path (Starlette names only the first route that matched the path)."""
+    allowed: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches(request.scope) if hasattr(route, "matches") else (Match.NONE, {})
+        if match != Match.NONE:
+            allowed |= set(getattr(route, "methods", None) or ())
+    allow = ", ".join(sorted(allowed))
+    response = error_json(405, "method_not_allowed",
+                          f"method {request.method} is not allowed on {request.url.path} (allowed: {allow})",
+                          "method")
+    response.headers["Allow"] = allow
+    return response

@@ -138,6 +138,21 @@ class JobFiles:
         except FileNotFoundError:
             return None
 
+    def states(self) -> dict[str, int]:
+        """Returns how many kept jobs are in each status; a job whose file says queued or
+        running while no process holds the lock counts as failed (its process died)."""
+        counts: dict[str, int] = {}
+        busy = None
+        for path in self.root.glob("*.json"):
+            data = self.read(path.stem)
+            status = data.get("status") if data else None
+            if status in ("queued", "running"):
+                busy = self.locked() if busy is None else busy
+                status = status if busy else "failed"
+            if status:
+                counts[status] = counts.get(status, 0) + 1
+        return counts
+
     def prune(self) -> None:
         files = sorted(self.root.glob("*.json"), key=lambda p: p.stat().st_mtime, reverse=True)
         for old in files[self.keep:]:

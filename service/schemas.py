@@ -333,6 +333,43 @@ class RebuildRequest(_Strict):
     index_type: Literal["flat", "hnsw", "ivf"] | None = None
 
 
+class VersionEntry(BaseModel):
+    version: str
+    live: bool = Field(description="the store's CURRENT names it: every process serves it (or is "
+                       "loading it, within about CADRET_FOLLOW_INTERVAL_S)")
+    pinned: bool = Field(description="pruning keeps it")
+    served: bool = Field(description="the process that answered serves it right now")
+    count: int | None = None
+    checkpoint_hash: str | None = None
+    catalog_hash: str | None = None
+    index_type: str | None = None
+    created: str | None = Field(None, description="build time of the version (ISO 8601 UTC)")
+    problem: str | None = Field(None, description="why the version's manifest does not parse")
+
+
+class VersionList(BaseModel):
+    count: int
+    live: str | None = Field(description="the version the store's CURRENT names")
+    keep: int = Field(description="unpinned versions kept by pruning (the live one included)")
+    versions: list[VersionEntry] = Field(description="oldest first")
+    pid: int
+
+
+class RollbackRequest(_Strict):
+    version: str = Field(description="a version of GET /index/versions", min_length=1, max_length=200)
+
+
+class RollbackResult(BaseModel):
+    version: str = Field(description="the version now live")
+    previous: str | None = Field(description="the version this process served before")
+    changed: bool = Field(description="false when the version was live already")
+
+
+class SnapshotImported(BaseModel):
+    version: VersionEntry
+    added: bool = Field(description="false when the store already held this version, same files")
+
+
 class JobInfo(BaseModel):
     id: str
     status: Literal["queued", "running", "succeeded", "failed"]

@@ -83,6 +83,10 @@ def load_serving_version(settings: Settings, version: str) -> ServingIndex:
     stored = IndexStore(settings.index_dir).load(version)
     m = stored.manifest
     checkpoint = Path(m.checkpoint_path) if m.checkpoint_path else resolve_checkpoint(settings)
+    if not (checkpoint / "config.json").is_file():
+        # a version from another host (an imported snapshot): the configured checkpoint, if it
+        # is the one the version was embedded with (checked below)
+        checkpoint = resolve_checkpoint(settings)
     loaded = load_checkpoint(checkpoint)
     if loaded.content_hash != m.checkpoint_hash:
         raise IndexMismatchError(stored.path / "manifest.json", "checkpoint_hash", m.checkpoint_hash,

@@ -12,13 +12,15 @@ from service.errors import error_json
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health/live", summary="the process is up")
+# HEAD too: load balancers and uptime probes often send it (the answer has no body)
+@router.api_route("/health/live", methods=["GET", "HEAD"], summary="the process is up")
 async def live() -> dict:
     return {"status": "live", "pid": os.getpid()}
 
 
-@router.get(
+@router.api_route(
     "/health/ready",
+    methods=["GET", "HEAD"],
     summary="ready once an index is loaded (503 before)",
     responses={503: {"description": "no index yet (starting, building, or startup failed)"}},
 )

@@ -1,17 +1,37 @@
-"""Index information and the admin rebuild endpoints."""
+"""Index information, the admin rebuild endpoints, and index versions as aliases (list, roll
+back, pin, snapshot export and import: service/versions.py)."""
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import os
+import uuid
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, StreamingResponse
 
-from service.errors import NotReadyError
+from index.store import IndexCorruptError
+from readers.snapshot import SnapshotError
+from service import versions
+from service.errors import InvalidInputError, NotFoundError, NotReadyError, VersionUnusableError
+from service.request_id import current_request_id
 from service.routes.deps import AdminDep, ServingDep, SettingsDep, allowed_path, is_admin
-from service.schemas import ErrorResponse, IndexInfo, JobInfo, RebuildRequest
+from service.schemas import (
+    ErrorResponse,
+    IndexInfo,
+    JobInfo,
+    RebuildRequest,
+    RollbackRequest,
+    RollbackResult,
+    SnapshotImported,
+    VersionEntry,
+    VersionList,
+)
 
+log = logging.getLogger("cadret.service")
 router = APIRouter(tags=["index"])
 
 _ADMIN_ERRORS = {
@@ -98,3 +118,122 @@ async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest 
 )
 async def job_status(job_id: str, request: Request) -> dict:
     return request.app.state.jobs.get(job_id).to_json()
+
+
+# ------------------------------------------------------------------ versions as aliases
+SNAPSHOTS_PATH = "/index/snapshots"
+
+
+def _served(request: Request) -> str | None:
+    current = request.app.state.holder.current
+    return current.version if current else None
+
+
+@router.get("/index/versions", response_model=VersionList, dependencies=[AdminDep],
+            summary="the stored index versions (admin)", responses=_ADMIN_ERRORS)
+async def list_versions(request: Request, settings: SettingsDep) -> dict:
+    """Every version the store keeps, oldest first: count, checkpoint and catalog hashes,
+    creation time, whether it is live (the store's CURRENT) and pinned."""
+    return await asyncio.to_thread(versions.describe, settings, _served(request))
+
+
+@router.post(
+    "/index/rollback", response_model=RollbackResult, dependencies=[AdminDep],
+    summary="make a stored version live in every process (admin)",
+    responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse, "description": "no such version"},
+               409: {"model": ErrorResponse, "description": "a rebuild job runs, or the version "
+                     "cannot be loaded here (damaged, or its checkpoint is gone)"},
+               503: {"model": ErrorResponse, "description": "the service is still starting"}},
+)
+async def rollback(request: Request, settings: SettingsDep, body: RollbackRequest) -> dict:
+    """Loads the version (checksums verified), swaps it in as rebuilds do (a request in flight
+    keeps the version it started with), then moves CURRENT: the other processes follow within
+    about CADRET_FOLLOW_INTERVAL_S."""
+    if not request.app.state.startup.finished.is_set():
+        raise NotReadyError("the service is still starting; roll back once /health/ready answers 200")
+    state = request.app.state
+    return await asyncio.to_thread(versions.rollback, settings, state.holder, state.jobs, state.metrics,
+                                   body.version)
+
+
+@router.get("/index/versions/{version}", response_model=VersionEntry, dependencies=[AdminDep],
+            summary="one stored index version (admin)",
+            responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse}})
+async def get_version(version: str, request: Request, settings: SettingsDep) -> dict:
+    return await asyncio.to_thread(versions.find, settings, version, _served(request))
+
+
+@router.post("/index/versions/{version}/pin", response_model=VersionEntry, dependencies=[AdminDep],
+             summary="keep a version through pruning (admin)",
+             responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse}})
+async def pin(version: str, request: Request, settings: SettingsDep) -> dict:
+    return await asyncio.to_thread(versions.set_pin, settings, version, True, _served(request))
+
+
+@router.delete("/index/versions/{version}/pin", response_model=VersionEntry, dependencies=[AdminDep],
+               summary="let pruning delete a version again (admin)",
+               responses={**_ADMIN_ERRORS, 404: {"model": ErrorResponse}})
+async def unpin(version: str, request: Request, settings: SettingsDep) -> dict:
+    return await asyncio.to_thread(versions.set_pin, settings, version, False, _served(request))
+
+
+@router.get(
+    "/index/versions/{version}/snapshot", dependencies=[AdminDep], response_class=StreamingResponse,
+    summary="a self-checking archive of a version (admin)",
+    responses={**_ADMIN_ERRORS, 200: {"content": {"application/x-tar": {}},
+                                      "description": "tar: SNAPSHOT.json (sha256 and size of each "
+                                      "member), manifest.json and the index files"},
+               404: {"model": ErrorResponse}, 409: {"model": ErrorResponse, "description": "the "
+                                                    "stored version is damaged"}},
+)
+async def snapshot(version: str, settings: SettingsDep) -> StreamingResponse:
+    store = versions.store_of(settings)
+    try:
+        size, chunks = await asyncio.to_thread(store.snapshot, version)
+    except KeyError:
+        raise NotFoundError(f"no index version {version!r} in the store", "version") from None
+    except IndexCorruptError as exc:
+        raise VersionUnusableError(f"version {version!r} is damaged on disk: {exc}", "version") from None
+    return StreamingResponse(
+        chunks, media_type="application/x-tar",
+        headers={"Content-Length": str(size),
+                 "Content-Disposition": f'attachment; filename="cadret-index-{version}.tar"'},
+    )
+
+
+@router.post(
+    SNAPSHOTS_PATH, status_code=201, response_model=SnapshotImported, dependencies=[AdminDep],
+    summary="upload a snapshot archive into the store (admin)",
+    openapi_extra={"requestBody": {"required": True, "content": {"application/x-tar": {
+        "schema": {"type": "string", "format": "binary"}}}}},
+    responses={**_ADMIN_ERRORS, 200: {"model": SnapshotImported, "description": "the store held it already"},
+               409: {"model": ErrorResponse, "description": "another version of that name is stored"},
+               413: {"model": ErrorResponse, "description": "larger than CADRET_MAX_SNAPSHOT_BYTES"},
+               422: {"model": ErrorResponse, "description": "snapshot_damaged (checksums, sizes, "
+                     "members) or snapshot_foreign (no cadret index snapshot, another store "
+                     "format, a checkpoint this service does not have)"}},
+)
+async def upload_snapshot(request: Request, settings: SettingsDep) -> JSONResponse:
+    """Streams the body to a file beside the store, verifies it (nothing is adopted before
+    every check passed) and adds its version, not live: POST /index/rollback makes it so."""
+    folder = Path(settings.index_dir) / ".uploads"
+    folder.mkdir(parents=True, exist_ok=True)
+    upload = folder / f"{os.getpid()}-{uuid.uuid4().hex}.tar"
+    try:
+        size = 0
+        with open(upload, "wb") as handle:
+            async for chunk in request.stream():
+                size += len(chunk)
+                handle.write(chunk)
+        if size == 0:
+            raise InvalidInputError("body: empty; send the snapshot archive (application/x-tar)", "body")
+        entry, added = await asyncio.to_thread(versions.import_upload, settings, upload, _served(request))
+    except SnapshotError as exc:
+        request.app.state.metrics.snapshot_imports.labels("refused").inc()
+        log.warning("snapshot upload refused (request %s): %s", current_request_id(), exc)
+        raise
+    finally:
+        upload.unlink(missing_ok=True)
+    request.app.state.metrics.snapshot_imports.labels("added" if added else "present").inc()
+    return JSONResponse({"version": entry, "added": added}, status_code=201 if added else 200,
+                        headers={"Location": f"/index/versions/{entry['version']}"})

@@ -108,6 +108,54 @@ def client(make_client):
     return make_client()
 
 
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def serve_app(make_settings):
+    """Returns ``start(settings=None, **overrides) -> base URL``: the app on a real uvicorn
+    server (its own thread, a free port), ready; every server is stopped at teardown."""
+    import threading
+    import time
+
+    import httpx
+    import uvicorn
+
+    from service.app import create_app
+
+    running = []
+
+    def start(settings=None, **overrides) -> str:
+        port = free_port()
+        app = create_app(settings or make_settings(port=port, **overrides))
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        running.append((server, thread))
+        base = f"http://127.0.0.1:{port}"
+        deadline = time.time() + 60
+        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+            while time.time() < deadline:
+                try:
+                    if http.get(base + "/health/ready").status_code == 200:
+                        return base
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.05)
+        raise AssertionError("uvicorn did not become ready")
+
+    yield start
+    for server, _ in running:
+        server.should_exit = True
+    for _, thread in running:
+        thread.join(10)
+
+
 # ---------------------------------------------------------------- request helpers
 def cad_voxels(cad_db: Path, cad_id: str):
     """Returns the CadVoxels of one database CAD, voxelised as the index voxelises it."""
