@@ -12,6 +12,7 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.routing import iter_route_contexts
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
@@ -222,10 +223,9 @@ def method_not_allowed(request: Request) -> JSONResponse:
     """Returns the 405 for ``request`` with ``Allow`` listing the methods of every route of its
     path (Starlette names only the first route that matched the path)."""
     allowed: set[str] = set()
-    for route in request.app.router.routes:
-        match, _ = route.matches(request.scope) if hasattr(route, "matches") else (Match.NONE, {})
-        if match != Match.NONE:
-            allowed |= set(getattr(route, "methods", None) or ())
+    for route in iter_route_contexts(request.app.router.routes):  # included routers flattened
+        if route.matches(request.scope)[0] != Match.NONE:
+            allowed |= set(route.methods or ())
     allow = ", ".join(sorted(allowed))
     response = error_json(405, "method_not_allowed",
                           f"method {request.method} is not allowed on {request.url.path} (allowed: {allow})",

@@ -12,15 +12,13 @@ from service.errors import error_json
 router = APIRouter(tags=["health"])
 
 
-# HEAD too: load balancers and uptime probes often send it (the answer has no body)
-@router.api_route("/health/live", methods=["GET", "HEAD"], summary="the process is up")
+@router.get("/health/live", summary="the process is up")
 async def live() -> dict:
     return {"status": "live", "pid": os.getpid()}
 
 
-@router.api_route(
+@router.get(
     "/health/ready",
-    methods=["GET", "HEAD"],
     summary="ready once an index is loaded (503 before)",
     responses={503: {"description": "no index yet (starting, building, or startup failed)"}},
 )
@@ -37,6 +35,11 @@ async def ready(request: Request) -> JSONResponse:
             "pid": os.getpid(),  # which server process answered (CADRET_PROCESSES > 1)
         }
     )
+
+
+# HEAD too (the answer has no body): load balancers and uptime probes often send it
+for _path, _endpoint in (("/health/live", live), ("/health/ready", ready)):
+    router.add_api_route(_path, _endpoint, methods=["HEAD"], include_in_schema=False)
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response)
