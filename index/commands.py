@@ -1,4 +1,6 @@
-"""`cadret index build`: catalog -> voxels -> embeddings -> FAISS index, persisted with a manifest."""
+"""`cadret index build`: catalog -> voxels -> embeddings -> FAISS index, persisted with a manifest;
+`cadret index versions | export | import`: a store's versions, and snapshots of them between
+stores (the same self-checking archives as the service's snapshot endpoints)."""
 
 from __future__ import annotations
 
@@ -22,7 +24,99 @@ def register(subparsers) -> None:
     p.add_argument("--batch", type=int, default=64, help="objects per encoder call")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.set_defaults(func=_build)
+
+    store_help = "index store folder (default $CADRET_INDEX_DIR, else $CADRET_CACHE_DIR/index)"
+    v = sub.add_parser("versions", help="list a store's versions (live, pinned, count, hashes)")
+    v.add_argument("--store", type=Path, default=None, help=store_help)
+    v.set_defaults(func=_versions)
+    e = sub.add_parser("export", help="write a version as a self-checking snapshot archive (tar)")
+    e.add_argument("--store", type=Path, default=None, help=store_help)
+    e.add_argument("--version", default=None, help="version to export (default: the live one)")
+    e.add_argument("--out", required=True, help="archive file to write, or - for stdout")
+    e.set_defaults(func=_export)
+    i = sub.add_parser("import", help="verify a snapshot archive and add its version to a store")
+    i.add_argument("archive", help="the archive file, or - for stdin")
+    i.add_argument("--store", type=Path, default=None, help=store_help)
+    i.add_argument("--activate", action="store_true",
+                   help="make it live (the store's CURRENT; a running service follows it)")
+    i.add_argument("--pin", action="store_true", help="pin it, so that pruning keeps it")
+    i.set_defaults(func=_import)
     p_index.set_defaults(func=lambda args: (p_index.print_help(), 2)[1])
+
+
+def _store(args: argparse.Namespace):
+    import os
+
+    from index.store import IndexStore
+
+    root = args.store or os.environ.get("CADRET_INDEX_DIR") or default_cache_dir() / "index"
+    return IndexStore(root)
+
+
+def _versions(args: argparse.Namespace) -> int:
+    store = _store(args)
+    infos = store.describe_versions()
+    if not infos:
+        print(f"no versions in {store.root}")
+        return 0
+    print(f"{'version':<34} {'live':<5} {'pin':<4} {'count':>6}  {'checkpoint':<12} {'catalog':<12} created")
+    for i in infos:
+        m = i.manifest
+        if m is None:
+            print(f"{i.version:<34} {'yes' if i.live else '':<5} {'yes' if i.pinned else '':<4} {i.problem}")
+            continue
+        print(f"{i.version:<34} {'yes' if i.live else '':<5} {'yes' if i.pinned else '':<4} {m.count:>6}  "
+              f"{m.checkpoint_hash[:12]:<12} {m.catalog_hash[:12]:<12} {m.build_time}")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import sys
+
+    from cadret.atomic import atomic_write
+
+    store = _store(args)
+    version = args.version or store.current_version()
+    if version is None:
+        raise FileNotFoundError(f"{store.root}: no live version (pass --version)")
+    try:
+        size, chunks = store.snapshot(version)
+    except KeyError as exc:
+        raise ValueError(f"--version: {exc.args[0]}") from None
+    if args.out == "-":
+        for chunk in chunks:
+            sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
+        return 0
+    with atomic_write(Path(args.out), "wb", permissions=0o666) as handle:
+        for chunk in chunks:
+            handle.write(chunk)
+    print(f"exported {version} ({size} bytes) -> {args.out}")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    import sys
+
+    from readers.snapshot import SnapshotError
+
+    store = _store(args)
+    source = sys.stdin.buffer if args.archive == "-" else Path(args.archive)
+    if isinstance(source, Path) and not source.is_file():
+        raise FileNotFoundError(f"{source}: no such archive")
+    try:
+        manifest, added = store.import_snapshot(source)
+    except SnapshotError as exc:
+        print(f"cadret index import: error: snapshot {exc.problem}: {exc}", file=sys.stderr)
+        return 2
+    if args.pin:
+        store.pin(manifest.version)
+    if args.activate:
+        store.set_current(manifest.version)
+    what = "added" if added else "already in the store"
+    print(f"{manifest.version}: {what} ({manifest.count} CADs){', pinned' if args.pin else ''}"
+          f"{', live' if args.activate else ''} -> {store.root}")
+    return 0
 
 
 def _build(args: argparse.Namespace) -> int:
