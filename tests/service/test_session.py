@@ -117,6 +117,38 @@ def test_job_of_another_process_gives_409(make_client, session_kw, make_settings
     assert _wait_job(a, started.json()["id"])["status"] == "succeeded"
 
 
+def test_rollback_in_one_process_reaches_the_others(make_client, session_kw, make_settings):
+    from service.rebuild import JobFiles
+
+    a = make_client(**session_kw)
+    b = make_client(**session_kw)
+    first = a.get("/index").json()["version"]
+    job = a.post("/index/rebuild", json={"index_type": "hnsw"}, headers=_auth())  # embeddings cached
+    second = _wait_job(a, job.json()["id"])["version"]
+    _wait(lambda: b.get("/index").json()["version"] == second, 30, "b to follow the rebuild")
+
+    # a rebuild running in another process: no rollback meanwhile
+    other = JobFiles(make_settings().jobs_dir)
+    lock = other.try_lock()
+    try:
+        busy = b.post("/index/rollback", json={"version": first}, headers=_auth())
+        assert busy.status_code == 409 and busy.json()["error"]["code"] == "rebuild_running"
+    finally:
+        lock.close()
+    assert a.get("/index").json()["version"] == second
+
+    rolled = b.post("/index/rollback", json={"version": first}, headers=_auth())
+    assert rolled.status_code == 200 and rolled.json()["previous"] == second
+    assert b.get("/index").json()["version"] == first  # b swapped before CURRENT moved
+    _wait(lambda: a.get("/index").json()["version"] == first, 30, "a to follow the rollback")
+    assert a.get("/index").json()["index_type"] == "flat"
+    listed = a.get("/index/versions", headers=_auth()).json()
+    assert listed["live"] == first and {v["version"] for v in listed["versions"]} == {first, second}
+    # a process restarted into the session adopts the rolled-back version
+    c = make_client(**session_kw)
+    assert c.get("/index").json()["version"] == first
+
+
 def test_job_whose_process_died_reads_failed(make_client, session_kw, make_settings):
     a = make_client(**session_kw)
     jobs = make_settings().jobs_dir
@@ -247,6 +279,25 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
         info = _wait(replaced, 120, "a new server process")
         assert set(info.values()) == {done["version"]}  # adopted the session's CURRENT, not db-a
         assert proc.poll() is None  # the supervisor is still up
+
+        # a rollback sent to whichever process reaches every process
+        rolled = http.post(base + "/index/rollback", json={"version": next(iter(before.values()))},
+                           headers=_auth())
+        assert rolled.status_code == 200, rolled.text
+        old = rolled.json()["version"]
+        _wait(lambda: set(_index_info(http.get(base + "/metrics").text).values()) == {old},
+              30, "both processes back on the first version")
+        # the standard collectors, one series per live server process; queue and compute time
+        text = http.get(base + "/metrics").text
+        live_pids = set(info)
+        rss = {dict(re.findall(r'(\w+)="([^"]*)"', ln))["pid"]: float(ln.split()[-1])
+               for ln in text.splitlines() if ln.startswith("process_resident_memory_bytes{")}
+        assert live_pids <= set(rss) and all(v > 10e6 for v in rss.values())
+        assert "python_info{" in text and "python_gc_collections_total{" in text
+        waits = sum(float(ln.split()[-1]) for ln in text.splitlines()
+                    if ln.startswith("cadret_encoder_queue_wait_seconds_count"))
+        assert waits == 20  # the 20 retrieves; a dead process's counts stay in the sums
+        assert 'cadret_admin_jobs{state="succeeded"} 1.0' in text
     finally:
         http.close()
         proc.terminate()
