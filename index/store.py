@@ -424,19 +424,26 @@ class IndexStore:
     def snapshot(self, version: str) -> tuple[int, Iterator[bytes]]:
         """Returns (byte length, chunks) of a self-checking archive of ``version``.
 
-        The version's files are checked against its manifest first, so a damaged version is
-        never exported. Raises KeyError (no such version), IndexCorruptError (damaged)."""
+        The version's files are checked against its manifest's checksums first, so a damaged
+        version is never exported. Raises KeyError (no such version), IndexCorruptError
+        (damaged), IndexMismatchError (another store format)."""
         folder = self._require_version(version)
-        stored = self._read_folder(folder)  # every checksum, and that the files parse
-        names = ("manifest.json", *FILES)
-        members = snapshot_members({n: folder / n for n in names})
-        for member in members:
-            meta = stored.manifest.files.get(member.name)
-            if meta is not None and meta["sha256"] != member.sha256:
-                raise IndexCorruptError(member.path, "changed since it was verified")
-        info = {"version": version, "store_format": STORE_FORMAT, "count": stored.manifest.count,
-                "checkpoint_hash": stored.manifest.checkpoint_hash,
-                "catalog_hash": stored.manifest.catalog_hash}
+        manifest_path = folder / "manifest.json"
+        try:
+            manifest = Manifest.from_json(manifest_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError, TypeError, UnicodeDecodeError) as exc:
+            raise IndexCorruptError(manifest_path, f"does not parse ({exc})") from None
+        if manifest.format != STORE_FORMAT:
+            raise IndexMismatchError(manifest_path, "format", manifest.format, STORE_FORMAT)
+        try:  # hashed while read, one file at a time: no file is held in memory
+            members = snapshot_members({n: folder / n for n in ("manifest.json", *FILES)})
+        except FileNotFoundError as exc:
+            raise IndexCorruptError(exc.filename, "missing") from None
+        for member in members[1:]:
+            if manifest.files.get(member.name, {}).get("sha256") != member.sha256:
+                raise IndexCorruptError(member.path, "checksum mismatch (file damaged)")
+        info = {"version": version, "store_format": STORE_FORMAT, "count": manifest.count,
+                "checkpoint_hash": manifest.checkpoint_hash, "catalog_hash": manifest.catalog_hash}
         return snapshot_size(SNAPSHOT_KIND, info, members), stream_snapshot(SNAPSHOT_KIND, info, members)
 
     def import_snapshot(self, source: Path | BinaryIO, max_bytes: int | None = None) -> tuple[Manifest, bool]:

@@ -13,7 +13,7 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Request
 from fastapi.responses import JSONResponse, StreamingResponse
 
-from index.store import IndexCorruptError
+from index.store import IndexCorruptError, IndexMismatchError
 from readers.snapshot import SnapshotError
 from service import versions
 from service.errors import InvalidInputError, NotFoundError, NotReadyError, VersionUnusableError
@@ -192,8 +192,8 @@ async def snapshot(version: str, settings: SettingsDep) -> StreamingResponse:
         size, chunks = await asyncio.to_thread(store.snapshot, version)
     except KeyError:
         raise NotFoundError(f"no index version {version!r} in the store", "version") from None
-    except IndexCorruptError as exc:
-        raise VersionUnusableError(f"version {version!r} is damaged on disk: {exc}", "version") from None
+    except (IndexCorruptError, IndexMismatchError) as exc:
+        raise VersionUnusableError(f"version {version!r} cannot be exported: {exc}", "version") from None
     return StreamingResponse(
         chunks, media_type="application/x-tar",
         headers={"Content-Length": str(size),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from index.faiss_index import CadIndex, CadRecord
-from index.store import FILES, IndexStore
+from index.store import FILES, IndexCorruptError, IndexStore
 from readers.snapshot import MANIFEST_NAME, SnapshotError
 
 
@@ -161,3 +161,18 @@ def test_import_refuses_a_different_version_of_the_same_name(tmp_path):
     (folder / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(FileExistsError):
         dst.import_snapshot(io.BytesIO(data))
+
+
+@pytest.mark.parametrize("name", FILES)
+def test_a_damaged_version_is_never_exported(tmp_path, name):
+    store = IndexStore(tmp_path)
+    saved = _save(store, 1)
+    path = saved.path / name
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(IndexCorruptError, match=name):
+        store.snapshot(saved.manifest.version)
+    path.unlink()
+    with pytest.raises(IndexCorruptError, match="missing"):
+        store.snapshot(saved.manifest.version)

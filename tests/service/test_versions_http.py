@@ -193,3 +193,29 @@ def test_snapshot_upload_over_its_limit_is_413(serve_app):
         # every other body keeps CADRET_MAX_BODY_BYTES: a 10 kB /retrieve body is parsed
         assert http.post("/retrieve", content=b"{" + b" " * 10_000, headers={"Content-Type": "application/json"}
                          ).json()["error"]["code"] == "malformed_json"
+
+
+def test_a_damaged_stored_version_is_refused_not_served(serve_app, make_settings):
+    import shutil
+
+    from index.store import IndexStore
+
+    base = serve_app(admin_token=TOKEN)
+    store = IndexStore(make_settings().index_dir)
+    with httpx.Client(base_url=base, timeout=30) as http:
+        live = http.get("/index").json()["version"]
+        damaged = "29990101T000000000000Z-damaged0"
+        shutil.copytree(store.versions_dir / live, store.versions_dir / damaged)
+        path = store.versions_dir / damaged / "embeddings.npy"
+        data = bytearray(path.read_bytes())
+        data[-7] ^= 0x10
+        path.write_bytes(bytes(data))
+        listed = {v["version"]: v for v in http.get("/index/versions", headers=AUTH).json()["versions"]}
+        assert listed[damaged]["count"] == listed[live]["count"]  # its manifest still reads
+        snap = http.get(f"/index/versions/{damaged}/snapshot", headers=AUTH)
+        assert snap.status_code == 409 and "embeddings.npy" in snap.json()["error"]["message"]
+        rolled = http.post("/index/rollback", json={"version": damaged}, headers=AUTH)
+        assert rolled.status_code == 409, rolled.text
+        assert rolled.json()["error"]["code"] == "version_unusable" and rolled.json()["error"]["field"] == "version"
+        assert http.get("/index").json()["version"] == live and store.current_version() == live
+        assert http.get("/health/ready").status_code == 200
