@@ -117,9 +117,9 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def serve_app(make_settings):
-    """Returns ``start(settings=None, **overrides) -> base URL``: the app on a real uvicorn
-    server (its own thread, a free port), ready; every server is stopped at teardown."""
+def make_live_server(make_settings):
+    """Returns a factory of real uvicorn servers, each in a thread on a free port; a call
+    (settings overrides as keywords) returns its base URL once ``/health/ready`` answers 200."""
     import threading
     import time
 
@@ -130,10 +130,10 @@ def serve_app(make_settings):
 
     running = []
 
-    def start(settings=None, **overrides) -> str:
+    def start(**overrides) -> str:
         port = free_port()
-        app = create_app(settings or make_settings(port=port, **overrides))
-        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+        settings = make_settings(port=port, **overrides)
+        server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
         thread = threading.Thread(target=server.run, daemon=True)
         thread.start()
         running.append((server, thread))
@@ -150,9 +150,8 @@ def serve_app(make_settings):
         raise AssertionError("uvicorn did not become ready")
 
     yield start
-    for server, _ in running:
+    for server, thread in running:
         server.should_exit = True
-    for _, thread in running:
         thread.join(10)
 
 

@@ -8,8 +8,8 @@ import re
 import httpx
 
 
-def test_head_allow_and_request_id(serve_app):
-    base = serve_app(admin_token="t")
+def test_head_allow_and_request_id(make_live_server):
+    base = make_live_server(admin_token="t")
     with httpx.Client(base_url=base, timeout=30) as http:
         for path in ("/health/live", "/health/ready"):
             head = http.head(path)
@@ -40,16 +40,16 @@ def test_head_allow_and_request_id(serve_app):
         assert bad.status_code == 422 and bad.headers["x-request-id"] == "bad-1"
 
 
-def test_cors_only_when_configured(serve_app):
+def test_cors_only_when_configured(make_live_server):
     origin = "http://viewer.example:5173"
     preflight = {"Origin": origin, "Access-Control-Request-Method": "POST",
                  "Access-Control-Request-Headers": "content-type, x-request-id"}
-    closed = serve_app()
+    closed = make_live_server()
     with httpx.Client(base_url=closed, timeout=30) as http:
         r = http.get("/health/live", headers={"Origin": origin})
         assert "access-control-allow-origin" not in r.headers
         assert "access-control-allow-origin" not in http.options("/retrieve", headers=preflight).headers
-    opened = serve_app(cors_origins=[origin])
+    opened = make_live_server(cors_origins=[origin])
     with httpx.Client(base_url=opened, timeout=30) as http:
         pre = http.options("/retrieve", headers=preflight)
         assert pre.status_code == 200

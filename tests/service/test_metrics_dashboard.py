@@ -54,8 +54,8 @@ def _sample(text: str, name: str, **labels) -> float:
     raise AssertionError(f"no sample {name} {labels}")
 
 
-def test_metrics_operators_expect_and_the_dashboard(serve_app, cad_db, db_ids, helpers):
-    base = serve_app()
+def test_metrics_operators_expect_and_the_dashboard(make_live_server, cad_db, db_ids, helpers):
+    base = make_live_server()
     vox = helpers.cad_voxels(cad_db, db_ids[2])
     body = {"objects": [helpers.packed_object(vox.occupancy, vox.scale)] * 3, "top_k": 3}
     with httpx.Client(base_url=base, timeout=30) as http:

@@ -36,10 +36,10 @@ def _rebuild(http, cad_root) -> str:
 
 
 @pytest.mark.slow
-def test_versions_pin_and_rollback_under_queries(serve_app, cad_db, cad_db_b, db_ids, helpers):
+def test_versions_pin_and_rollback_under_queries(make_live_server, cad_db, cad_db_b, db_ids, helpers):
     from readers.shapenet import read_catalog
 
-    base = serve_app(admin_token=TOKEN, allowed_roots=[cad_db_b.parent])
+    base = make_live_server(admin_token=TOKEN, allowed_roots=[cad_db_b.parent])
     ids_a, ids_b = set(db_ids), {e.cad_id for e in read_catalog(cad_db_b)}
     vox = helpers.cad_voxels(cad_db, db_ids[5])
     body = {"objects": [helpers.packed_object(vox.occupancy, vox.scale)] * 2, "top_k": 8}
@@ -123,11 +123,11 @@ def _tamper(data: bytes, member: str) -> bytes:
     return bytes(out)
 
 
-def test_snapshot_between_two_servers_and_refused_uploads(serve_app, make_settings, tmp_path, cad_db,
+def test_snapshot_between_two_servers_and_refused_uploads(make_live_server, tmp_path, cad_db,
                                                           db_ids, helpers, caplog):
-    one = serve_app(admin_token=TOKEN)
+    one = make_live_server(admin_token=TOKEN)
     # a second service with its own, separately built store
-    two = serve_app(make_settings(admin_token=TOKEN, index_dir_override=tmp_path / "other-index"))
+    two = make_live_server(admin_token=TOKEN, index_dir_override=tmp_path / "other-index")
     vox = helpers.cad_voxels(cad_db, db_ids[11])
     query = {"objects": [helpers.packed_object(vox.occupancy, vox.scale)], "top_k": 5}
     with httpx.Client(base_url=one, timeout=30) as h1, httpx.Client(base_url=two, timeout=30) as h2:
@@ -185,8 +185,8 @@ def test_snapshot_between_two_servers_and_refused_uploads(serve_app, make_settin
         assert 'cadret_snapshot_imports_total{result="added"} 1.0' in text
 
 
-def test_snapshot_upload_over_its_limit_is_413(serve_app):
-    base = serve_app(admin_token=TOKEN, max_snapshot_bytes=4096)
+def test_snapshot_upload_over_its_limit_is_413(make_live_server):
+    base = make_live_server(admin_token=TOKEN, max_snapshot_bytes=4096)
     with httpx.Client(base_url=base, timeout=30) as http:
         r = http.post("/index/snapshots", content=b"\0" * 10_000, headers=AUTH)
         assert r.status_code == 413 and "CADRET_MAX_SNAPSHOT_BYTES" in r.json()["error"]["message"]
@@ -195,12 +195,12 @@ def test_snapshot_upload_over_its_limit_is_413(serve_app):
                          ).json()["error"]["code"] == "malformed_json"
 
 
-def test_a_damaged_stored_version_is_refused_not_served(serve_app, make_settings):
+def test_a_damaged_stored_version_is_refused_not_served(make_live_server, make_settings):
     import shutil
 
     from index.store import IndexStore
 
-    base = serve_app(admin_token=TOKEN)
+    base = make_live_server(admin_token=TOKEN)
     store = IndexStore(make_settings().index_dir)
     with httpx.Client(base_url=base, timeout=30) as http:
         live = http.get("/index").json()["version"]
