@@ -219,3 +219,30 @@ def test_a_damaged_stored_version_is_refused_not_served(make_live_server, make_s
         assert rolled.json()["error"]["code"] == "version_unusable" and rolled.json()["error"]["field"] == "version"
         assert http.get("/index").json()["version"] == live and store.current_version() == live
         assert http.get("/health/ready").status_code == 200
+
+
+def test_a_snapshot_of_another_checkpoint_is_refused_as_foreign(make_live_server, tmp_path):
+    import numpy as np
+
+    from index.faiss_index import CadIndex, CadRecord
+    from index.store import IndexStore
+
+    # a well-formed snapshot, embedded with a checkpoint this service does not have
+    other = IndexStore(tmp_path / "elsewhere")
+    rng = np.random.default_rng(3)
+    recs = [CadRecord(f"s/x{i}", "s", f"x{i}", "chair", f"s/x{i}/m.obj", (0, 0, 0), (1, 1, 1)) for i in range(6)]
+    version = other.save(CadIndex(rng.normal(size=(6, 128)).astype(np.float32), recs, "flat",
+                                  grids=rng.integers(0, 256, size=(6, 32**3 // 8), dtype=np.uint8)),
+                         checkpoint_hash="f" * 64, checkpoint_trained=True, catalog_hash="c" * 64,
+                         catalog_root="/elsewhere", resolution=32, padding=2,
+                         checkpoint_path="/elsewhere/ckpt").manifest.version
+    size, chunks = other.snapshot(version)
+    base = make_live_server(admin_token=TOKEN)
+    with httpx.Client(base_url=base, timeout=30) as http:
+        before = http.get("/index/versions", headers=AUTH).json()["count"]
+        r = http.post("/index/snapshots", content=b"".join(chunks), headers=AUTH)
+        assert r.status_code == 422, r.text
+        err = r.json()["error"]
+        assert err["code"] == "snapshot_foreign" and "checkpoint" in err["message"]
+        listed = http.get("/index/versions", headers=AUTH).json()
+        assert listed["count"] == before and version not in {v["version"] for v in listed["versions"]}
