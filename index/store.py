@@ -30,7 +30,7 @@ import os
 import re
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -446,10 +446,12 @@ class IndexStore:
                 "checkpoint_hash": manifest.checkpoint_hash, "catalog_hash": manifest.catalog_hash}
         return snapshot_size(SNAPSHOT_KIND, info, members), stream_snapshot(SNAPSHOT_KIND, info, members)
 
-    def import_snapshot(self, source: Path | BinaryIO, max_bytes: int | None = None) -> tuple[Manifest, bool]:
+    def import_snapshot(self, source: Path | BinaryIO, max_bytes: int | None = None,
+                        accept: Callable[[Manifest], None] | None = None) -> tuple[Manifest, bool]:
         """Verifies the snapshot archive ``source`` and adds its version to the store (not
         live: ``set_current`` makes it so). Returns (its manifest, True when it was added;
-        False when the store already held that version with the same files).
+        False when the store already held that version with the same files). ``accept``, when
+        given, sees the verified manifest before anything is adopted and refuses by raising.
 
         Raises:
             SnapshotError: "foreign" (no snapshot of an index version, another store format)
@@ -476,6 +478,8 @@ class IndexStore:
             if stored.manifest.version != version:
                 raise SnapshotError("damaged", f"manifest.json names version {stored.manifest.version!r}, "
                                     f"the snapshot {version!r}", "manifest.json")
+            if accept is not None:
+                accept(stored.manifest)
             with self._locked():
                 final = self.versions_dir / version
                 if (final / "manifest.json").is_file():

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import os
-import uuid
 from pathlib import Path
 
 from index.store import IndexCorruptError, IndexMismatchError, IndexStore, Manifest, VersionInfo
@@ -122,16 +121,17 @@ def import_upload(settings, upload: Path, served: str | None) -> tuple[dict, boo
     Raises:
         SnapshotError (422), VersionConflictError (409).
     """
-    store = store_of(settings)
+    def accept(manifest: Manifest) -> None:
+        if not _checkpoint_available(settings, manifest):
+            raise SnapshotError("foreign", f"version {manifest.version} was embedded with checkpoint "
+                                f"{manifest.checkpoint_hash[:16]}..., which this service does not have "
+                                f"(neither CADRET_CHECKPOINT nor {manifest.checkpoint_path or 'a recorded path'})")
+
     try:
-        manifest, added = store.import_snapshot(upload, max_bytes=settings.max_snapshot_bytes)
+        manifest, added = store_of(settings).import_snapshot(upload, max_bytes=settings.max_snapshot_bytes,
+                                                             accept=accept)
     except FileExistsError as exc:
         raise VersionConflictError(str(exc), "body") from None
-    if added and not _checkpoint_available(settings, manifest):
-        _remove_version(store, manifest.version)
-        raise SnapshotError("foreign", f"version {manifest.version} was embedded with checkpoint "
-                            f"{manifest.checkpoint_hash[:16]}..., which this service does not have "
-                            f"(its CADRET_CHECKPOINT or {manifest.checkpoint_path or 'no recorded path'})")
     return find(settings, manifest.version, served), added
 
 
@@ -147,12 +147,3 @@ def _checkpoint_available(settings, manifest: Manifest) -> bool:
             except (OSError, ValueError, KeyError):
                 continue
     return False
-
-
-def _remove_version(store: IndexStore, version: str) -> None:
-    import shutil
-
-    folder = store.versions_dir / version
-    trash = store.versions_dir / f".tmp-refused-{uuid.uuid4().hex[:8]}"
-    os.replace(folder, trash)  # gone from the listing at once, then deleted
-    shutil.rmtree(trash, ignore_errors=True)
