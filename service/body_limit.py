@@ -1,6 +1,7 @@
 """The request body limit and request body decoding: a pure ASGI middleware.
 
-Bodies above ``CADRET_MAX_BODY_BYTES`` (declared or streamed) get a 413. A body sent with
+Bodies above ``CADRET_MAX_BODY_BYTES`` (declared or streamed; or a path's own limit: snapshot
+uploads, ``CADRET_MAX_SNAPSHOT_BYTES``) get a 413. A body sent with
 ``Content-Encoding: gzip`` is decompressed here, as it streams in, at most the limit plus one
 byte at a time, so the limit holds for the decoded size too and a gzip bomb costs the limit in
 memory, never its expanded size; the app behind sees the decoded body without the encoding
@@ -22,20 +23,23 @@ _GZIP_WBITS = 16 + zlib.MAX_WBITS  # the gzip container, not raw deflate or zlib
 
 class BodyLimitMiddleware:
     """Pure ASGI middleware answering 413 to bodies above ``max_bytes`` (declared, streamed or
-    decompressed) and decoding gzip request bodies."""
+    decompressed) and decoding gzip request bodies; ``per_path`` maps an exact path to its own
+    (limit, name of its setting)."""
 
-    def __init__(self, app, max_bytes: int) -> None:
+    def __init__(self, app, max_bytes: int, per_path: dict[str, tuple[int, str]] | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.per_path = dict(per_path or {})
 
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        limit, setting = self.per_path.get(scope.get("path", ""), (self.max_bytes, "CADRET_MAX_BODY_BYTES"))
         headers = dict(scope.get("headers") or [])
         declared = headers.get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            await self._reject(scope, receive, send)
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            await self._too_large(limit, setting)(scope, receive, send)
             return
         codings = [c.strip() for c in headers.get(b"content-encoding", b"").decode("latin-1").lower().split(",")]
         codings = [c for c in codings if c not in _IDENTITY]
@@ -44,7 +48,7 @@ class BodyLimitMiddleware:
             if len(codings) > 1 or codings[0] not in _GZIP:
                 await self._unsupported(scope, receive, send, ", ".join(codings))
                 return
-            gunzip = _Gunzip(self.max_bytes)
+            gunzip = _Gunzip(limit)
             # the app reads the decoded body: neither the encoding nor the encoded length applies to it
             scope = dict(scope, headers=[(k, v) for k, v in scope["headers"]
                                          if k not in (b"content-encoding", b"content-length")])
@@ -57,15 +61,15 @@ class BodyLimitMiddleware:
             if message["type"] == "http.request":
                 body = message.get("body", b"")
                 seen += len(body)
-                if seen > self.max_bytes:
-                    failure = self._too_large()
+                if seen > limit:
+                    failure = self._too_large(limit, setting)
                     raise _BodyRefused
                 if gunzip is not None:
                     try:
                         # off the event loop: zlib releases the GIL, and a piece may expand to the limit
                         body = await asyncio.to_thread(gunzip.feed, body, not message.get("more_body", False))
                     except _BodyTooLarge:
-                        failure = self._too_large(decoded=True)
+                        failure = self._too_large(limit, setting, decoded=True)
                         raise _BodyRefused from None
                     except zlib.error as exc:
                         failure = error_json(400, "malformed_body", f"body: not a valid gzip stream ({exc})", "body")
@@ -96,12 +100,10 @@ class BodyLimitMiddleware:
         if failure is not None and not started and not replaced:
             await failure(scope, receive, send)
 
-    def _too_large(self, decoded: bool = False):
+    @staticmethod
+    def _too_large(limit: int, setting: str, decoded: bool = False):
         what = "decompressed request body" if decoded else "request body"
-        return error_json(413, "body_too_large", f"{what} exceeds CADRET_MAX_BODY_BYTES = {self.max_bytes} bytes")
-
-    async def _reject(self, scope, receive, send) -> None:
-        await self._too_large()(scope, receive, send)
+        return error_json(413, "body_too_large", f"{what} exceeds {setting} = {limit} bytes")
 
     async def _unsupported(self, scope, receive, send, coding: str) -> None:
         message = f"content-encoding {coding!r} is not read here; send one of: {', '.join(ENCODINGS)} (or none)"

@@ -482,6 +482,61 @@ class RebuildRequest(_Strict):
     index_type: Literal["flat", "hnsw", "ivf"] | None = None
 
 
+_EX_VERSION = {"version": "20261221T124012345678Z-1a2b3c4d", "live": True, "pinned": False, "served": True, "count": 3049,
+               "checkpoint_hash": "5d41402abc4b2a76", "catalog_hash": "7d793037a0760186", "index_type": "flat",
+               "created": "2026-12-21T12:40:12Z", "problem": None}
+
+
+class VersionEntry(BaseModel):
+    model_config = _examples(_EX_VERSION, strict=False)
+
+    version: str
+    live: bool = Field(description="the store's CURRENT names it: every process serves it (or is "
+                       "loading it, within about CADRET_FOLLOW_INTERVAL_S)")
+    pinned: bool = Field(description="pruning keeps it")
+    served: bool = Field(description="the process that answered serves it right now")
+    count: int | None = None
+    checkpoint_hash: str | None = None
+    catalog_hash: str | None = None
+    index_type: str | None = None
+    created: str | None = Field(None, description="build time of the version (ISO 8601 UTC)")
+    problem: str | None = Field(None, description="why the version's manifest does not parse")
+
+
+class VersionList(BaseModel):
+    model_config = _examples({"count": 2, "live": "20261221T124012345678Z-1a2b3c4d", "keep": 3, "pid": 4242, "versions": [
+        {**_EX_VERSION, "version": "20261220T091500000000Z-9e8d7c6b", "live": False, "served": False, "pinned": True,
+         "created": "2026-12-20T09:15:00Z"}, _EX_VERSION]}, strict=False)
+
+    count: int
+    live: str | None = Field(description="the version the store's CURRENT names")
+    keep: int = Field(description="unpinned versions kept by pruning (the live one included)")
+    versions: list[VersionEntry] = Field(description="oldest first")
+    pid: int
+
+
+class RollbackRequest(_Strict):
+    model_config = _examples({"version": "20261220T091500000000Z-9e8d7c6b"})
+
+    version: str = Field(description="a version of GET /index/versions", min_length=1, max_length=200)
+
+
+class RollbackResult(BaseModel):
+    model_config = _examples({"version": "20261220T091500000000Z-9e8d7c6b", "previous": "20261221T124012345678Z-1a2b3c4d", "changed": True}, strict=False)
+
+    version: str = Field(description="the version now live")
+    previous: str | None = Field(description="the version this process served before")
+    changed: bool = Field(description="false when the version was live already")
+
+
+class SnapshotImported(BaseModel):
+    model_config = _examples({"version": {**_EX_VERSION, "live": False, "served": False}, "added": True},
+                             strict=False)
+
+    version: VersionEntry
+    added: bool = Field(description="false when the store already held this version, same files")
+
+
 class JobInfo(BaseModel):
     model_config = _examples(
         {"id": "3f2b9c1e", "status": "running", "stage": "embedding", "done": 1024, "total": 3049,
@@ -511,6 +566,7 @@ class ErrorDetail(_Strict):
     field: str
     message: str
     accepted: list[str] | None = Field(None, description="415 only: the media types or encodings the route reads")
+    member: str | None = Field(None, description="snapshot uploads: the archive member at fault")
 
 
 _EX_ERROR = {"status": 422, "code": "invalid_request", "message": "objects[0].box.extents: List should have at "

@@ -39,6 +39,11 @@ async def ready(request: Request) -> JSONResponse:
     )
 
 
+# HEAD too (the answer has no body): load balancers and uptime probes often send it
+for _path, _endpoint in (("/health/live", live), ("/health/ready", ready)):
+    router.add_api_route(_path, _endpoint, methods=["HEAD"], include_in_schema=False)
+
+
 @router.get(
     "/metrics", summary="Prometheus metrics", response_class=Response,
     responses={200: {"content": {"text/plain": {"schema": {"type": "string"}, "example":

@@ -164,7 +164,8 @@ def test_every_error_status_answered_is_declared(make_client, admin_client, doc,
         return examples.get(name) if name else None
 
     answers = Answers()
-    disabled = make_client(max_body_bytes=MAX_BODY)  # no admin token: admin endpoints are off
+    # no admin token: admin endpoints are off (the body limits still answer first)
+    disabled = make_client(max_body_bytes=MAX_BODY, max_snapshot_bytes=MAX_BODY)
     # its startup fails (no checkpoint): no index, and no folders a rebuild could start from
     not_ready = make_client(checkpoint=tmp_path / "no-checkpoint", ready=False, admin_token=TOKEN)
     not_ready.app.state.startup.finished.wait(60)
@@ -180,9 +181,36 @@ def test_every_error_status_answered_is_declared(make_client, admin_client, doc,
     for body in ({"cad_root": "/etc"}, {"cad_root": str(cad_db_b.parent / "missing")}, {"index_type": "annoy"}):
         answers.record(rebuild, admin_client.post("/index/rebuild", json=body, headers=AUTH))
     answers.record(rebuild, not_ready.post("/index/rebuild", json={}, headers=AUTH))  # nothing resolved
+    # a stored version whose files changed: its export is refused, and an upload of that name
+    # with the original files conflicts with it
+    from index.store import IndexStore
+
+    live = admin_client.get("/index").json()["version"]
+    archive = admin_client.get(f"/index/versions/{live}/snapshot", headers=AUTH)
+    assert archive.status_code == 200, archive.text
+    stored = IndexStore(admin_client.app.state.settings.index_dir).versions_dir / live / "manifest.json"
+    original = stored.read_bytes()
+    manifest = json.loads(original)
+    name = sorted(manifest["files"])[0]
+    manifest["files"][name] = "0" * 64 if isinstance(manifest["files"][name], str) else {
+        **manifest["files"][name], "sha256": "0" * 64}
+    stored.write_text(json.dumps(manifest))
+    answers.record(("/index/versions/{version}/snapshot", "get"),
+                   admin_client.get(f"/index/versions/{live}/snapshot", headers=AUTH))
+    up = admin_client.post(
+        "/index/snapshots", content=archive.content, headers={**AUTH, "content-type": "application/x-tar"})
+    answers.record(("/index/snapshots", "post"), up)
+    stored.write_bytes(original)
+    startup = admin_client.app.state.startup.finished
+    startup.clear()  # as while the service is still starting
+    answers.record(("/index/rollback", "post"), admin_client.post("/index/rollback", json={"version": live},
+                                                                  headers=AUTH))
+    startup.set()
     started = admin_client.post("/index/rebuild", json={"cad_root": str(cad_db_b)}, headers=AUTH)
     assert started.status_code == 202, started.text
     answers.record(rebuild, admin_client.post("/index/rebuild", json={}, headers=AUTH))  # one job at a time
+    answers.record(("/index/rollback", "post"), admin_client.post("/index/rollback", json={"version": live},
+                                                                  headers=AUTH))
     job = ("/index/jobs/{job_id}", "get")
     answers.record(job, admin_client.get(f"/index/jobs/{started.json()['id']}", headers=AUTH))
     vox = helpers.cad_voxels(cad_db, cad_id)
