@@ -1,6 +1,6 @@
 """`cadret synth`: procedural CAD database, contact sheets, scan simulator (light to import).
 
-Sub-commands: `cads`, `preview` and `report` live here; `scans` and `predicted` in
+Sub-commands: `cads`, `preview`, `report` and `realism` live here; `scans` and `predicted` in
 ``synth/scans/commands.py``.
 """
 
@@ -19,6 +19,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     register_cads(sub)
     register_preview(sub)
     register_report(sub)
+    register_realism(sub)
     register_scans(sub)
     register_predicted(sub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -92,3 +93,34 @@ def _run_report(args: argparse.Namespace) -> int:
 
     print(run_report(args.cads, real=args.real, json_out=args.json))
     return 0
+
+
+def register_realism(sub: argparse._SubParsersAction) -> None:
+    """Adds `cadret synth realism` (the sim-to-real report: real scan crops vs simulated ones)."""
+    from pathlib import Path
+
+    p = sub.add_parser(
+        "realism", help="sim-to-real report: real ScanNet crops vs simulated crops of the same categories",
+        description="Crops the instances of the real ScanNet scene0000_00 (minimal-area boxes) and "
+                    "simulated scenes of the same categories; prints occupancy share, surface "
+                    "completeness, clutter share, point density and box tightness on both sides, and "
+                    "the cross-validated AUC of a classifier telling real from simulated grids "
+                    "(0.5: indistinguishable). Definitions: docs/SCANS.md, \"Sim-to-real\".")
+    p.add_argument("--cads", required=True, help="CAD database folder (for the altered objects)")
+    p.add_argument("--realdata", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "realdata"),
+                   help="real sample folder holding scannet/scene0000_00 (default: ../shared/realdata)")
+    p.add_argument("--scenes", type=int, default=24, help="simulated scenes (default 24)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenes, subsampling and folds (default 0)")
+    p.add_argument("--preset", default="default", help="simulator preset (default: default)")
+    p.add_argument("--per-real", type=int, default=4,
+                   help="simulated crops kept per real crop of the same category (default 4)")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1; output identical)")
+    p.add_argument("--json", default=None, help="also write the report as JSON here")
+    p.add_argument("--figures", default=None, help="folder for crops_real_vs_sim.png")
+    p.set_defaults(func=_run_realism)
+
+
+def _run_realism(args: argparse.Namespace) -> int:
+    from synth.scans.realism import run_cli
+
+    return run_cli(args)

@@ -1,26 +1,33 @@
-"""Realism evidence: crop statistics measured identically on simulated and real scans, and
-pictures (a fused scene, one object clean vs scanned, its observed mask).
+"""Realism evidence: the sim-to-real report (`cadret synth realism`) and pictures.
 
-Statistics per object crop, all from the reconstructed mesh vertices inside the padded box
-(the part of a scan the encoder sees), with per-vertex labels (own object, floor, wall, other):
-- occupied share: occupied voxels / voxels of the inner (unpadded) 28^3 box;
-- coverage: share of 12 azimuth sectors about the box's up axis holding own-object points
-  (a fully scanned object covers all 12; one against a wall misses the back sectors);
-- surface noise: median over own points of the RMS plane residual of their 12 nearest
-  neighbours (mm; flat noisy surfaces score high, clean ones ~0);
-(points: area-weighted surface samples of the mesh, 2 per crop-voxel face area, labelled by
-their triangle, so the figures do not depend on how finely each mesh is tessellated)
-- clutter: shares of the crop's points on the floor, on walls, on other objects/clutter.
-Simulated crops also get completeness against the clean instance: the share of its surface
-voxels with a scanned voxel within one voxel.
+The report compares the instance crops of a real ScanNet scene with simulated crops of the
+same categories, every figure computed by the same code on both sides, from labelled
+area-weighted surface samples of the mesh in the padded crop box (2 per crop-voxel face area,
+as the training crops, so the figures do not depend on how finely each mesh is tessellated).
+Labels per sample: the object itself, floor, wall, another annotated object, unannotated.
+Boxes: real = `readers.scannet.minimal_area_box` of the instance's points (the box fitting of
+the real-data check); simulated = the ground-truth box the training crops use ("gt") and the
+same minimal-area fit to the object's fused-mesh vertices ("fitted").
 
-Run: `python -m synth.scans.realism --cads DIR --out docs/scans` (writes PNGs + stats.json).
+Statistics per crop (precise definitions in docs/SCANS.md, "Sim-to-real"):
+- occupancy share: occupied voxels of the crop grid / voxels of the inner (unpadded) box;
+- surface completeness: over the 4 sides and the top of the inner box, the share of the own
+  object's silhouette on that face covered by own voxels in the half of the box next to it;
+- clutter share: samples on anything but the object, the floor and the walls / all samples
+  (split into annotated neighbours and unannotated surface);
+- point density: vertices of the object's own mesh faces per m^2 of their area;
+- box tightness: mean over the 3 box axes of the 1-99 percentile span of the own samples / extent;
+- also azimuth coverage, surface noise, floor and wall shares, and (simulated only)
+  completeness against the clean instance, which validates the completeness proxy.
+The domain classifier (`synth.scans.domain_classifier`) gives the AUC of telling real from
+simulated grids.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +41,11 @@ from geometry import (
     voxelize_points,
 )
 
-OWN, FLOOR_L, WALL_L, OTHER_L = 0, 1, 2, 3
-REAL_CATEGORIES = {"bed": "bed", "couch": "sofa", "sofa": "sofa", "table": "table", "desk": "table",
-                   "cabinet": "cabinet", "nightstand": "cabinet", "trashcan": "trash bin",
-                   "trash can": "trash bin", "bookshelf": "bookshelf", "tv": "display",
-                   "monitor": "display", "backpack": "bag", "bag": "bag", "stool": "chair",
-                   "chair": "chair", "lamp": "lamp", "printer": "printer", "bathtub": "bathtub"}
+OWN, FLOOR_L, WALL_L, OTHER_L, UNANNOTATED_L = 0, 1, 2, 3, 4
+FLOOR_BAND = 0.04  # m above the floor: the simulator's floor label band (`room.label_points`)
+STATISTICS = ("occupied_share", "surface_completeness", "clutter_share", "neighbour_share",
+              "unannotated_share", "point_density", "box_tightness", "coverage", "surface_noise_mm",
+              "floor_share", "wall_share", "completeness_vs_clean")
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
@@ -72,10 +78,33 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.n
     return pts, lab[which]
 
 
+def surface_completeness(own: np.ndarray) -> float:
+    """Returns the half-box silhouette completeness of an own-object inner grid (r, r, r) bool [x, y up, z].
+
+    For each of the faces -x, +x, -z, +z and +y (the bottom rests on the floor, never seen):
+    the silhouette is the projection of all own voxels onto the face, the near part the
+    projection of the own voxels in the half of the box next to the face; the face scores
+    |near| / |silhouette|. The mean over the faces with a silhouette: 1 for a closed convex
+    surface, lower where a side was never scanned (the far half then fills no silhouette cell
+    from that side). NaN without own voxels.
+    """
+    own = np.asarray(own, bool)
+    terms = []
+    for axis, sides in ((0, (0, 1)), (2, (0, 1)), (1, (1,))):
+        n = own.shape[axis]
+        sil = own.any(axis=axis)
+        if not sil.any():
+            continue
+        for side in sides:
+            half = np.take(own, np.arange(n // 2, n) if side else np.arange(n - n // 2), axis=axis)
+            terms.append(float(half.any(axis=axis).sum() / sil.sum()))
+    return float(np.mean(terms)) if terms else float("nan")
+
+
 def crop_statistics(points: np.ndarray, labels: np.ndarray, box: OrientedBox,
                     spec: GridSpec = DEFAULT_GRID) -> dict:
     """Returns the statistics of one crop; points (N, 3) world (surface samples), labels (N,)
-    OWN/FLOOR_L/WALL_L/OTHER_L."""
+    OWN / FLOOR_L / WALL_L / OTHER_L / UNANNOTATED_L."""
     from scipy.spatial import cKDTree
 
     local_all = box.world_to_box(points)
@@ -83,10 +112,11 @@ def crop_statistics(points: np.ndarray, labels: np.ndarray, box: OrientedBox,
     inside = np.all((coords >= 0) & (coords < spec.resolution), axis=1)
     local, lab = local_all[inside], labels[inside]
     n = max(len(local), 1)
-    grid = voxelize_points(local, box.extents, spec).occupancy
     p = spec.padding
-    inner = grid[p:-p or None, p:-p or None, p:-p or None]
+    inner = (slice(p, spec.resolution - p),) * 3
+    grid = voxelize_points(local, box.extents, spec).occupancy
     own = local[lab == OWN]
+    own_grid = voxelize_points(own, box.extents, spec).occupancy[inner]
     ang = np.arctan2(own[:, 2], own[:, 0]) if len(own) else np.zeros(0)
     sectors = np.unique(np.floor((ang + np.pi) / (2 * np.pi) * 12).astype(int) % 12)
     noise = float("nan")
@@ -96,15 +126,34 @@ def crop_statistics(points: np.ndarray, labels: np.ndarray, box: OrientedBox,
         nbp = own[nb] - own[nb].mean(axis=1, keepdims=True)  # (M, k, 3)
         ev = np.linalg.eigvalsh(np.einsum("mki,mkj->mij", nbp, nbp) / k)
         noise = float(np.median(np.sqrt(np.maximum(ev[:, 0], 0))) * 1000)
+    tight = float("nan")
+    if len(own) >= 2:
+        span = np.percentile(own, 99, axis=0) - np.percentile(own, 1, axis=0)
+        tight = float(np.mean(span / box.extents))
+    other, unann = np.sum(lab == OTHER_L) / n, np.sum(lab == UNANNOTATED_L) / n
     return {
-        "occupied_share": float(inner.mean()),
+        "occupied_share": float(grid[inner].mean()),
+        "surface_completeness": surface_completeness(own_grid),
+        "clutter_share": float(other + unann),
+        "neighbour_share": float(other),
+        "unannotated_share": float(unann),
+        "box_tightness": tight,
         "coverage": float(len(sectors) / 12),
         "surface_noise_mm": noise,
         "floor_share": float(np.sum(lab == FLOOR_L) / n),
         "wall_share": float(np.sum(lab == WALL_L) / n),
-        "other_share": float(np.sum(lab == OTHER_L) / n),
         "points": int(len(local)),
     }
+
+
+def point_density(vertices: np.ndarray, faces: np.ndarray, own: np.ndarray) -> float:
+    """Returns the vertices per m^2 of the mesh faces whose 3 vertices are the object's (`own` (V,) bool)."""
+    f = faces[own[faces].all(axis=1)]
+    if len(f) == 0:
+        return float("nan")
+    tri = vertices[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    return float(len(np.unique(f)) / area) if area > 0 else float("nan")
 
 
 def completeness(scan_occ: np.ndarray, clean_mesh, box_extents: np.ndarray,
@@ -117,64 +166,100 @@ def completeness(scan_occ: np.ndarray, clean_mesh, box_extents: np.ndarray,
     return float((surf & near).sum() / max(surf.sum(), 1))
 
 
+@dataclass
+class RealismCrop:
+    """One crop of the report: where it comes from, its box kind, grid and statistics."""
+
+    domain: str  # "real" or "simulated"
+    box_kind: str  # "fitted" (minimal-area box of the instance's points) or "gt"
+    synset: str
+    key: str
+    occupancy: np.ndarray  # (R, R, R) bool, the crop exactly as the encoder would see it
+    stats: dict = field(default_factory=dict)
+
+
+def _crop(vertices, faces, vertex_labels, box: OrientedBox, spec: GridSpec, seed: int,
+          occupancy: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Returns (grid, statistics) of one box: the grid is the training crop (`crops.object_crop`)."""
+    from synth.scans.crops import object_crop
+
+    if occupancy is None:
+        occupancy = object_crop(vertices, faces, None, box, spec, seed=seed).occupancy
+    pts, lab = surface_samples(vertices, faces, vertex_labels, box, spec, seed=seed)
+    row = crop_statistics(pts, lab, box, spec)
+    row["point_density"] = point_density(vertices, faces, vertex_labels == OWN)
+    return np.asarray(occupancy, bool), row
+
+
+def real_crops(scene_dir: Path, label_tsv: Path, synsets: set[str],
+               spec: GridSpec = DEFAULT_GRID) -> tuple[list[RealismCrop], list[dict]]:
+    """Returns the crops of a real ScanNet scene's instances whose label maps (through
+    `scannetv2-labels.combined.tsv`) to one of `synsets`, and the instances left out.
+
+    Unannotated vertices within `FLOOR_BAND` of the floor (median height of the floor
+    instances) are floor, as the simulator labels its floor; the others are unannotated.
+    """
+    from readers.scannet import read_label_map, read_scene
+
+    scene = read_scene(scene_dir)
+    labels = read_label_map(label_tsv)
+    squashed = {k.replace(" ", "").lower(): v for k, v in labels.items()}  # "trashcan"
+    verts, faces = np.asarray(scene.vertices, np.float64), np.asarray(scene.faces, np.int64)
+    inst = np.full(len(verts), -1)
+    kind = np.full(len(verts), UNANNOTATED_L)
+    for k, obj in enumerate(scene.instances):
+        idx = np.asarray(obj.vertex_indices)
+        inst[idx] = k
+        kind[idx] = {"floor": FLOOR_L, "wall": WALL_L}.get(str(obj.label).lower(), OTHER_L)
+    floor_z = np.median(verts[kind == FLOOR_L, 2]) if np.any(kind == FLOOR_L) else verts[:, 2].min()
+    kind[(inst < 0) & (verts[:, 2] < floor_z + FLOOR_BAND)] = FLOOR_L
+    crops, skipped = [], []
+    for k, obj in enumerate(scene.instances):
+        label = str(obj.label)
+        synset = labels.get(label) or squashed.get(label.replace(" ", "").lower())
+        if synset not in synsets:
+            if label.lower() not in ("floor", "wall"):
+                skipped.append({"object_id": obj.object_id, "label": label, "synset": synset})
+            continue
+        occ, row = _crop(verts, faces, np.where(inst == k, OWN, kind), obj.box, spec, seed=0)
+        crops.append(RealismCrop("real", "fitted", synset, f"{scene.scene_id}:{obj.object_id} {label}", occ, row))
+    return crops, skipped
+
+
+def simulated_crops(job, spec: GridSpec = DEFAULT_GRID) -> list[RealismCrop]:
+    """Simulates one scene (`scene.SceneJob`) and returns each annotated object's crops in its
+    ground-truth box and in the minimal-area box fitted to its fused-mesh vertices."""
+    from readers.scannet import minimal_area_box
+    from synth.scans.room import CLUTTER, FLOOR, WALL
+    from synth.scans.scene import simulate_scene
+
+    res = simulate_scene(job, keep_debug=True)
+    verts, faces, labels = res.debug["vertices"], res.debug["faces"], res.debug["labels"]
+    out = []
+    for obj, rec in zip(res.debug["room"].objects, res.objects, strict=True):
+        lab = np.select([labels == obj.index, labels == FLOOR, labels == WALL, labels == CLUTTER],
+                        [OWN, FLOOR_L, WALL_L, UNANNOTATED_L], OTHER_L)
+        seed = job.seed % (2**31) + obj.index
+        r3 = spec.resolution**3
+        gt_occ = np.unpackbits(rec["occupancy"])[:r3].astype(bool).reshape(spec.shape)
+        fitted = minimal_area_box(verts[labels == obj.index], up="z")
+        for kind, box, occ in (("gt", obj.box, gt_occ), ("fitted", fitted, None)):
+            grid, row = _crop(verts, faces, lab, box, spec, seed, occupancy=occ)
+            row["completeness_vs_clean"] = (completeness(gt_occ, obj.mesh_local, obj.box.extents, spec)
+                                            if kind == "gt" else float("nan"))
+            out.append(RealismCrop("simulated", kind, obj.synset, f"{job.scene_id}:{rec['index']}", grid, row))
+    return out
+
+
 def _summary(rows: list[dict]) -> dict:
-    keys = [k for k in rows[0] if k not in ("points", "category")] if rows else []
     out = {}
-    for k in keys:
-        vals = np.array([r[k] for r in rows], float)
+    for k in STATISTICS:
+        vals = np.array([r.get(k, np.nan) for r in rows], float)
         vals = vals[np.isfinite(vals)]
         out[k] = {"median": float(np.median(vals)), "p25": float(np.percentile(vals, 25)),
                   "p75": float(np.percentile(vals, 75))} if len(vals) else None
     out["count"] = len(rows)
     return out
-
-
-def real_statistics(scene_dir: Path) -> list[dict]:
-    """Returns crop statistics of the furniture instances of a real ScanNet scene."""
-    from readers.scannet import read_scene
-
-    scene = read_scene(scene_dir)
-    verts = np.asarray(scene.vertices, np.float64)
-    inst = np.full(len(verts), -1)
-    kind = np.full(len(verts), OTHER_L)
-    rows = []
-    objs = []
-    for k, obj in enumerate(scene.instances):
-        idx = np.asarray(obj.vertex_indices)
-        label = str(obj.label).lower()
-        inst[idx] = k
-        if label == "floor":
-            kind[idx] = FLOOR_L
-        elif label == "wall":
-            kind[idx] = WALL_L
-        elif label in REAL_CATEGORIES:
-            objs.append((k, obj))
-    faces = np.asarray(scene.faces)
-    for k, obj in objs:
-        labels = np.where(inst == k, OWN, kind)
-        pts, lab = surface_samples(verts, faces, labels, obj.box, seed=k)
-        row = crop_statistics(pts, lab, obj.box)
-        row["category"] = REAL_CATEGORIES[str(obj.label).lower()]
-        rows.append(row)
-    return rows
-
-
-def simulated_statistics(debug: dict, records: list[dict], spec: GridSpec = DEFAULT_GRID) -> list[dict]:
-    """Returns crop statistics of the objects of one simulated scene (`simulate_scene` debug)."""
-    from synth.scans.room import CLUTTER, FLOOR, WALL
-
-    verts, labels, room = debug["vertices"], debug["labels"], debug["room"]
-    rows = []
-    for obj, rec in zip(room.objects, records, strict=True):
-        lab = np.select([labels == obj.index, labels == FLOOR, labels == WALL, labels == CLUTTER],
-                        [OWN, FLOOR_L, WALL_L, OTHER_L], OTHER_L)
-        pts, plab = surface_samples(verts, debug["faces"], lab, obj.box, spec, seed=obj.index)
-        row = crop_statistics(pts, plab, obj.box, spec)
-        occ = np.unpackbits(rec["occupancy"])[: spec.resolution**3].astype(bool).reshape(spec.shape)
-        row["completeness"] = completeness(occ, obj.mesh_local, obj.box.extents, spec)
-        row["category"] = obj.synset
-        rows.append(row)
-    return rows
 
 
 # pictures -------------------------------------------------------------------------------------
@@ -285,44 +370,197 @@ def make_pictures(debug: dict, records: list[dict], out_dir: Path, pick: int | N
     return {"object": pick, "synset": obj.synset, "observed_share": float(mask.mean())}
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Simulates a few default-preset scenes, writes pictures and side-by-side statistics."""
+
+
+def _scatter_axes(ax, occ: np.ndarray, cmap: str, title: str) -> None:
+    # occupied voxel centres as points (fast, unlike Axes3D.voxels); Z-up view: box (x, y up, z) -> (x, -z, y)
+    idx = np.argwhere(occ)
+    ax.scatter(idx[:, 0], -idx[:, 2], idx[:, 1], c=idx[:, 1], cmap=cmap, s=4, marker="s", depthshade=True,
+               vmin=-8, vmax=occ.shape[1])
+    r = occ.shape[0]
+    ax.set_xlim(0, r)
+    ax.set_ylim(-r, 0)
+    ax.set_zlim(0, r)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_title(title, fontsize=7)
+    ax.set_axis_off()
+    ax.view_init(elev=25, azim=-60)
+
+
+def crops_figure(real: list[RealismCrop], sim: list[RealismCrop], path: Path, per_side: int = 2) -> Path:
+    """Writes real (left, blue) and simulated (right, orange, fitted boxes) crops side by side, one row per category."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from synth.scans.scene import SYNSET_NAMES
+
+    cats = sorted({c.synset for c in real}, key=lambda s: (-sum(c.synset == s for c in real), s))
+    fig = plt.figure(figsize=(2.6 * 2 * per_side, 2.5 * len(cats)))
+    for row, syn in enumerate(cats):
+        sides = (("real", [c for c in real if c.synset == syn], "Blues"),
+                 ("sim", [c for c in sim if c.synset == syn], "Oranges"))
+        for s, (tag, items, cmap) in enumerate(sides):
+            for j, c in enumerate(items[:per_side]):
+                ax = fig.add_subplot(len(cats), 2 * per_side, row * 2 * per_side + s * per_side + j + 1,
+                                     projection="3d")
+                st = c.stats
+                _scatter_axes(ax, c.occupancy, cmap,
+                              f"{tag} {SYNSET_NAMES.get(syn, syn)} {c.key}\n"
+                              f"occ {st['occupied_share']:.2f} compl {st['surface_completeness']:.2f} "
+                              f"clutter {st['clutter_share']:.2f}")
+    fig.suptitle("32^3 crops: real ScanNet scene0000_00 (blue, minimal-area boxes) | simulated (orange, "
+                 "same box fitting)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def _subsample(sim: list[RealismCrop], counts: dict[str, int], per_real: int, seed: int) -> list[str]:
+    """Returns the keys of at most per_real x (real count) simulated objects per category (seeded)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
+    keys = []
+    for syn in sorted(counts):
+        cands = sorted({c.key for c in sim if c.synset == syn})
+        take = min(len(cands), per_real * counts[syn])
+        keys += [cands[i] for i in np.sort(rng.choice(len(cands), size=take, replace=False))]
+    return keys
+
+
+def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: int = 0,
+               preset: str = "default", per_real: int = 4, workers: int = 1,
+               figures: str | Path | None = None, k: int = 5, repeats: int = 4) -> dict:
+    """Returns the sim-to-real report: statistics of real and simulated crops of the same
+    categories, per category, and the domain classifier's AUC (real vs simulated)."""
+    import tempfile
+    from functools import partial
+
     from readers.shapenet import read_catalog
+    from synth.pool import worker_pool
+    from synth.scans.domain_classifier import domain_auc
     from synth.scans.presets import CATEGORY_SYNSETS, PRESETS
-    from synth.scans.scene import SceneJob, simulate_scene
+    from synth.scans.scene import SYNSET_NAMES, SceneJob
     from synth.scans.simulate import check_database, scene_seed
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cads", required=True)
-    ap.add_argument("--out", default="docs/scans")
-    ap.add_argument("--scenes", type=int, default=12)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--real", default=str(Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "scannet" / "scene0000_00"))
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    cfg = PRESETS["default"]
-    db = check_database(read_catalog(args.cads), "seen", cfg.min_models)
+    if preset not in PRESETS:
+        raise ValueError(f"`preset` must be one of {sorted(PRESETS)}, got {preset!r}")
+    realdata = Path(realdata)
+    scene_dir = realdata / "scannet" / "scene0000_00"
+    if not scene_dir.is_dir():
+        raise ValueError(f"`realdata`: no ScanNet scene at {scene_dir}")
+    cfg = PRESETS[preset]
+    spec = GridSpec(cfg.resolution, cfg.padding)
+    real, skipped = real_crops(scene_dir, realdata / "scannet" / "meta" / "scannetv2-labels.combined.tsv",
+                               set(CATEGORY_SYNSETS.values()), spec)
+    counts: dict[str, int] = {}
+    for c in real:
+        counts[c.synset] = counts.get(c.synset, 0) + 1
+    names = tuple(SYNSET_NAMES[s] for s in sorted(counts))
+    db = check_database(read_catalog(cads), "seen", cfg.min_models)
     db_paths = {s: [(e.cad_id, str(e.mesh_path)) for e in db[s]] for s in db}
-    import tempfile
-
-    sim_rows = []
+    sim: list[RealismCrop] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.scenes):
-            job = SceneJob(f"scene{i:04d}_00", "train", scene_seed(args.seed, i), tuple(CATEGORY_SYNSETS),
-                           cfg, "gt", tmp, db_paths)
-            res = simulate_scene(job, keep_debug=True)
-            if i == 0:
-                pic = make_pictures(res.debug, res.objects, out)
-            sim_rows += simulated_statistics(res.debug, res.objects)
-    try:
-        real_rows = real_statistics(Path(args.real)) if Path(args.real).is_dir() else []
-    except ImportError:  # readers.scannet not available
-        real_rows = []
-    stats = {"simulated": _summary(sim_rows), "real_scene0000_00": _summary(real_rows), "picture": pic}
-    (out / "stats.json").write_text(json.dumps(stats, indent=2, sort_keys=True) + "\n")
-    print(json.dumps(stats, indent=2, sort_keys=True))
+        jobs = [SceneJob(f"scene{i:04d}_00", "train", scene_seed(seed, i), names, cfg, "gt", tmp, db_paths)
+                for i in range(scenes)]
+        if workers > 1:
+            with worker_pool(workers) as pool:
+                for part in pool.imap(partial(simulated_crops, spec=spec), jobs):
+                    sim += part
+        else:
+            for job in jobs:
+                sim += simulated_crops(job, spec)
+    keep = set(_subsample(sim, counts, per_real, seed))
+    sim = [c for c in sim if c.key in keep]
+    by_kind = {kind: [c for c in sim if c.box_kind == kind] for kind in ("gt", "fitted")}
+    real_grids = np.stack([c.occupancy for c in real])
+    report: dict = {
+        "scene": "scene0000_00", "preset": preset, "scenes": scenes, "seed": seed, "per_real": per_real,
+        "categories": {SYNSET_NAMES[s]: {"real": n, "simulated": sum(c.synset == s for c in by_kind["gt"])}
+                       for s, n in sorted(counts.items())},
+        "real_left_out": skipped,
+        "real": _summary([c.stats for c in real]),
+        "simulated_gt": _summary([c.stats for c in by_kind["gt"]]),
+        "simulated_fitted": _summary([c.stats for c in by_kind["fitted"]]),
+        "per_category": {}, "auc": {},
+    }
+    for s in sorted(counts):
+        report["per_category"][SYNSET_NAMES[s]] = {
+            side: {m: _median([c.stats for c in rows if c.synset == s], m) for m in STATISTICS[:7]}
+            for side, rows in (("real", real), ("simulated_fitted", by_kind["fitted"]))}
+    for kind, rows in by_kind.items():
+        report["auc"][f"real_vs_simulated_{kind}"] = domain_auc(
+            real_grids, np.stack([c.occupancy for c in rows]), k=k, repeats=repeats, seed=seed).to_dict()
+    # the classifier's floor at this sample size: two halves of the same simulated set
+    fit = by_kind["fitted"]
+    half = np.random.default_rng(np.random.SeedSequence([int(seed), 8])).permutation(len(fit))
+    a = [fit[i] for i in half[: len(fit) // 2]]
+    b = [fit[i] for i in half[len(fit) // 2:]]
+    report["auc"]["simulated_vs_simulated_fitted"] = domain_auc(
+        np.stack([c.occupancy for c in a]), np.stack([c.occupancy for c in b]), k=k, repeats=repeats,
+        seed=seed).to_dict()
+    sims = [c.stats for c in by_kind["gt"]]
+    x = np.array([r["surface_completeness"] for r in sims])
+    y = np.array([r["completeness_vs_clean"] for r in sims])
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() >= 3:
+        from scipy.stats import spearmanr
+
+        report["completeness_proxy_spearman"] = float(spearmanr(x[ok], y[ok]).statistic)
+    if figures is not None:  # last: the figures are the slow part
+        report["figure"] = str(crops_figure(real, by_kind["fitted"], Path(figures) / "crops_real_vs_sim.png"))
+    return report
+
+
+def _median(rows: list[dict], key: str) -> float | None:
+    vals = np.array([r.get(key, np.nan) for r in rows], float)
+    vals = vals[np.isfinite(vals)]
+    return float(np.median(vals)) if len(vals) else None
+
+
+def markdown(report: dict) -> str:
+    """Returns the report as Markdown: statistics, per category, classifier AUCs."""
+    def cell(side: dict, key: str) -> str:
+        v = side.get(key)
+        if v is None:
+            return "n/a"
+        f = ".0f" if key == "point_density" else ".3f"
+        return f"{v['median']:{f}} [{v['p25']:{f}}-{v['p75']:{f}}]"
+
+    real, gt, fit = report["real"], report["simulated_gt"], report["simulated_fitted"]
+    lines = [f"## Sim-to-real: {report['scene']} vs preset `{report['preset']}` ({report['scenes']} scenes, "
+             f"seed {report['seed']})", "",
+             "categories (real / simulated): " + ", ".join(
+                 f"{n} {v['real']}/{v['simulated']}" for n, v in report["categories"].items()), "",
+             f"| statistic, median [p25-p75] | real ({real['count']}) | simulated, fitted box ({fit['count']}) "
+             f"| simulated, gt box ({gt['count']}) |", "|---|---|---|---|"]
+    lines += [f"| {k} | {cell(real, k)} | {cell(fit, k)} | {cell(gt, k)} |" for k in STATISTICS]
+    lines += ["", "| domain classifier | AUC mean +- std over folds |", "|---|---|"]
+    for name, a in report["auc"].items():
+        lines.append(f"| {name} ({a['a_count']} vs {a['b_count']}, {a['k']}-fold x {a['repeats']}) | "
+                     f"{a['mean']:.3f} +- {a['std']:.3f} |")
+    if "completeness_proxy_spearman" in report:
+        lines += ["", f"surface completeness vs completeness against the clean instance (simulated, "
+                      f"gt boxes): Spearman {report['completeness_proxy_spearman']:.2f}"]
+    keys = STATISTICS[:7]
+    lines += ["", "| category (real / sim) | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for name, sides in report["per_category"].items():
+        r, s = sides["real"], sides["simulated_fitted"]
+        lines.append(f"| {name} | " + " | ".join(
+            ("-" if r[k] is None else f"{r[k]:.2f}" if k != "point_density" else f"{r[k]:.0f}") + " / " +
+            ("-" if s[k] is None else f"{s[k]:.2f}" if k != "point_density" else f"{s[k]:.0f}") for k in keys) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """`cadret synth realism`: prints the Markdown report, writes JSON and the pictures."""
+    from cadret.atomic import SHARED, write_text_atomic
+
+    report = run_report(args.cads, args.realdata, scenes=args.scenes, seed=args.seed, preset=args.preset,
+                        per_real=args.per_real, workers=args.workers, figures=args.figures)
+    if args.json:
+        write_text_atomic(Path(args.json), json.dumps(report, indent=2, sort_keys=True) + "\n", permissions=SHARED)
+    print(markdown(report), end="")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
