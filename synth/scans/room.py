@@ -50,6 +50,13 @@ class RoomConfig:
     clutter: tuple[int, int] = (0, 4)  # number of small unannotated boxes on the floor
     p_items: float = 0.9  # chance that an object carries small items (on a top, seat, shelf or beneath)
     items: tuple[int, int] = (2, 6)
+    # more tries per m^2 of an object's footprint: a counter or a bed holds more than a stool (0: off)
+    items_per_m2: float = 0.0
+    item_min: tuple[float, float, float] = (0.08, 0.04, 0.08)  # item size range (x, y up, z) in m
+    item_max: tuple[float, float, float] = (0.45, 0.35, 0.45)
+    # share of floor clutter set against an object (bags, boxes, laundry stand by furniture; 0: off)
+    p_clutter_by_object: float = 0.0
+    side_gap: tuple[float, float] = (0.0, 0.1)  # extra gap (m) of side-by-side objects over `clearance`
     p_tucked: float = 0.7  # chance that a chair, trash bin or bag is tried under a table first
     collision_res: int = 24  # solid grid (per object) for the item-support and tucking tests
     tries: int = 60
@@ -181,7 +188,8 @@ def solids_collide(box_a: OrientedBox, occ_a: np.ndarray, box_b: OrientedBox, oc
 
 
 def support_item(obj: PlacedObject, occ: np.ndarray, rng: np.random.Generator,
-                 min_gap: float = 0.08, min_cover: float = 0.6) -> OrientedBox | None:
+                 min_gap: float = 0.08, min_cover: float = 0.6,
+                 size_range: tuple[tuple, tuple] = ((0.08, 0.04, 0.08), (0.45, 0.35, 0.45))) -> OrientedBox | None:
     """Returns a small box resting on a support of `obj` inside its bounding box, or None.
 
     A footprint is drawn inside the object's footprint; within its voxel columns of the solid
@@ -192,7 +200,7 @@ def support_item(obj: PlacedObject, occ: np.ndarray, rng: np.random.Generator,
     """
     ext = obj.box.extents  # (x, y up, z), CAD axes
     res = occ.shape[0]
-    size = rng.uniform([0.08, 0.04, 0.08], [0.45, 0.35, 0.45])
+    size = rng.uniform(list(size_range[0]), list(size_range[1]))
     size[[0, 2]] = np.minimum(size[[0, 2]], 0.5 * ext[[0, 2]])
     dyaw = float(rng.uniform(-0.5, 0.5))
     c, s = abs(np.cos(dyaw)), abs(np.sin(dyaw))
@@ -307,15 +315,15 @@ def _wall_spot(ext: np.ndarray, half: np.ndarray, floor: _Floor, config: RoomCon
     return xy, yaw
 
 
-def _side_spot(placed: list[PlacedObject], ext: np.ndarray, cl: float,
-               rng: np.random.Generator) -> tuple[np.ndarray, float]:
+def _side_spot(placed: list[PlacedObject], ext: np.ndarray, cl: float, rng: np.random.Generator,
+               side_gap: tuple[float, float] = (0.0, 0.1)) -> tuple[np.ndarray, float]:
     """Returns (xy, yaw) beside a random placed object: same heading, along its X axis, backs aligned."""
     nb = placed[int(rng.integers(len(placed)))]
     yaw = nb.yaw
     side = 1.0 if rng.random() < 0.5 else -1.0
     ax = np.array([np.cos(yaw), np.sin(yaw)])
     az = np.array([np.sin(yaw), -np.cos(yaw)])
-    gap = cl + rng.uniform(0.0, 0.1)
+    gap = cl + rng.uniform(*side_gap)
     along = nb.box.extents[0] / 2 + ext[0] / 2 + gap
     # align the backs (useful against walls): shift along Z by the depth difference
     back = (nb.box.extents[2] - ext[2]) / 2
@@ -351,7 +359,7 @@ def _place(synset: str, ext: np.ndarray, occ: np.ndarray, placed: list[PlacedObj
             xy, yaw = _wall_spot(ext, half, floor, config, rng)
             kind = "wall"
         elif r < config.p_wall + config.p_side_by_side and placed:
-            xy, yaw = _side_spot(placed, ext, cl, rng)
+            xy, yaw = _side_spot(placed, ext, cl, rng, config.side_gap)
             kind = "side"
         else:
             xy, yaw = _free_spot(floor, rng)
@@ -362,16 +370,36 @@ def _place(synset: str, ext: np.ndarray, occ: np.ndarray, placed: list[PlacedObj
     return None
 
 
-def _floor_clutter(floor: _Floor, config: RoomConfig, rng: np.random.Generator) -> list[OrientedBox]:
-    """Returns small boxes on the floor, not annotated, not overlapping objects (their footprints join the floor's)."""
+def _by_object_spot(placed: list[PlacedObject], ext: np.ndarray, cl: float,
+                    rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Returns (xy, yaw) of a floor box set against a random side of a random placed object."""
+    nb = placed[int(rng.integers(len(placed)))]
+    side = int(rng.integers(4))
+    axis, sign = (0, 2)[side // 2], (1.0, -1.0)[side % 2]
+    normal = sign * nb.box.rotation[:2, axis]
+    tangent = nb.box.rotation[:2, 2 - axis]
+    reach = max(nb.box.extents[2 - axis] / 2 - ext[2 - axis] / 2, 0.0)
+    xy = (nb.box.center[:2] + normal * (nb.box.extents[axis] / 2 + ext[axis] / 2 + 1.6 * cl)
+          + tangent * rng.uniform(-reach, reach))
+    return xy, nb.yaw
+
+
+def _floor_clutter(floor: _Floor, config: RoomConfig, rng: np.random.Generator,
+                   placed: list[PlacedObject] = ()) -> list[OrientedBox]:
+    """Returns small boxes on the floor, not annotated, not overlapping objects (their footprints
+    join the floor's); with `p_clutter_by_object`, that share is tried against an object first."""
     cl = config.clearance
     sx, sy = floor.sx, floor.sy
     boxes: list[OrientedBox] = []
     for _ in range(int(rng.integers(config.clutter[0], config.clutter[1] + 1))):
         ext = rng.uniform([0.1, 0.05, 0.1], [0.4, 0.35, 0.4])
-        for _ in range(config.tries):
-            yaw = float(rng.uniform(-np.pi, np.pi))
-            xy = np.array([rng.uniform(0, sx), rng.uniform(0, sy)])
+        by_object = config.p_clutter_by_object > 0 and bool(placed) and rng.random() < config.p_clutter_by_object
+        for attempt in range(config.tries):
+            if by_object and attempt < config.tries // 2:
+                xy, yaw = _by_object_spot(list(placed), ext, cl, rng)
+            else:
+                yaw = float(rng.uniform(-np.pi, np.pi))
+                xy = np.array([rng.uniform(0, sx), rng.uniform(0, sy)])
             poly = _footprint(xy, np.array([ext[0] / 2 + cl, ext[2] / 2 + cl]), yaw)
             if floor.fits(poly) and poly.min() >= 0 and poly[:, 0].max() <= sx and poly[:, 1].max() <= sy:
                 c, s = np.cos(yaw), np.sin(yaw)
@@ -390,8 +418,11 @@ def _object_items(placed: list[PlacedObject], solids: list[np.ndarray], config: 
     for obj in placed:
         if rng.random() >= config.p_items:
             continue
-        for _ in range(int(rng.integers(config.items[0], config.items[1] + 1))):
-            item = support_item(obj, solids[obj.index], rng)
+        count = int(rng.integers(config.items[0], config.items[1] + 1))
+        if config.items_per_m2 > 0:
+            count += int(rng.poisson(config.items_per_m2 * obj.box.extents[0] * obj.box.extents[2]))
+        for _ in range(count):
+            item = support_item(obj, solids[obj.index], rng, size_range=(config.item_min, config.item_max))
             if item is not None:
                 items.append(item)
     return items
@@ -445,7 +476,7 @@ def layout_room(
         floor.polys.append(poly)
         solids.append(occ)
         placed.append(PlacedObject(len(placed), synset, mesh, _yaw_box(xy, ext, yaw), float(yaw), kind, source))
-    clutter_boxes = _floor_clutter(floor, config, rng)
+    clutter_boxes = _floor_clutter(floor, config, rng, placed)
     clutter_boxes += _object_items(placed, solids, config, rng)
     size = (sx, sy, config.wall_height)
     vertices, faces, labels = _scene_mesh(size, config.tile, placed, clutter_boxes)

@@ -98,3 +98,46 @@ def test_chairs_get_tucked_under_tables_without_intersecting():
                 assert _overlap(_footprint(o.box.center[:2], o.box.extents[[0, 2]] / 2, o.yaw),
                                 _footprint(t.box.center[:2], t.box.extents[[0, 2]] / 2, t.yaw))
     assert tucked >= 3
+
+
+
+def test_items_per_m2_put_more_items_on_larger_objects():
+    big = _table(top=(2.4, 0.04, 1.2))
+    base, dense = [], []
+    for seed in range(5):
+        for out, cfg in ((base, RoomConfig(clutter=(0, 0))), (dense, RoomConfig(clutter=(0, 0), items_per_m2=4.0))):
+            room = layout_room([(TABLE, big.copy(), "fresh")], np.random.default_rng([seed, 5]), cfg)
+            out.append(len(room.clutter_boxes))  # no floor clutter: every box is an item on or under the table
+    # 4 per m^2 of a 2.88 m^2 footprint: ~11.5 more tries per table (some find no support)
+    assert np.mean(dense) > np.mean(base) + 4
+
+
+def test_item_size_range_bounds_the_items():
+    cfg = RoomConfig(clutter=(0, 0), item_min=(0.3, 0.2, 0.3), item_max=(0.4, 0.3, 0.4))
+    room = layout_room([(TABLE, _table(top=(2.0, 0.04, 1.2)).copy(), "fresh")], np.random.default_rng(1), cfg)
+    assert room.clutter_boxes
+    for cb in room.clutter_boxes:
+        assert 0.3 <= cb.extents[0] <= 0.4 and 0.3 <= cb.extents[2] <= 0.4 and cb.extents[1] <= 0.3
+
+
+def test_floor_clutter_by_object_stands_next_to_an_object_without_overlap():
+    meshes = [(TABLE, _table(), "fresh"), (CHAIR, trimesh.creation.box([0.45, 0.9, 0.45]), "fresh")]
+    against = {}
+    for name, p in (("by_object", 1.0), ("anywhere", 0.0)):
+        flags = []
+        for seed in range(6):
+            cfg = RoomConfig(clutter=(3, 3), p_items=0.0, p_clutter_by_object=p)
+            room = layout_room(meshes, np.random.default_rng([seed, 9]), cfg)
+            for cb in room.clutter_boxes:
+                yaw = float(np.arctan2(cb.rotation[1, 0], cb.rotation[0, 0]))
+                fp = _footprint(cb.center[:2], cb.extents[[0, 2]] / 2, yaw)
+                near = False
+                for o in room.objects:
+                    assert not _overlap(fp, _footprint(o.box.center[:2], o.box.extents[[0, 2]] / 2, o.yaw))
+                    # centre distance to the object's footprint rectangle, in the object's frame
+                    local = o.box.world_to_box(cb.center[None])[0][[0, 2]]
+                    out = np.linalg.norm(np.maximum(np.abs(local) - o.box.extents[[0, 2]] / 2, 0))
+                    near |= bool(out <= cb.extents[[0, 2]].max() / 2 + 0.06)
+                flags.append(near)
+        against[name] = np.mean(flags)
+    assert against["by_object"] > 0.8 and against["anywhere"] < 0.5, against
