@@ -111,12 +111,16 @@ def register_realism(sub: argparse._SubParsersAction) -> None:
                    help="real sample folder holding scannet/scene0000_00 (default: ../shared/realdata)")
     p.add_argument("--scenes", type=int, default=24, help="simulated scenes (default 24)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes, subsampling and folds (default 0)")
-    p.add_argument("--preset", default="default", help="simulator preset (default: default)")
+    p.add_argument("--preset", choices=("tiny", "default", "cluttered"), default="default",
+                   help="simulator preset (default: default)")
     p.add_argument("--per-real", type=int, default=4,
                    help="simulated crops kept per real crop of the same category (default 4)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1; output identical)")
     p.add_argument("--json", default=None, help="also write the report as JSON here")
-    p.add_argument("--figures", default=None, help="folder for crops_real_vs_sim.png")
+    p.add_argument("--figures", default=None, help="folder for crops_real_vs_sim_<preset>.png")
+    p.add_argument("--pictures", action="store_true",
+                   help="also the scene pictures (fused_scene.png, object_clean_vs_scanned.png, "
+                        "observed_mask.png) into --figures")
     p.set_defaults(func=_run_realism)
 
 

@@ -62,5 +62,11 @@ PRESETS: dict[str, ScanConfig] = {
         frames=10, voxel_size=0.05, objects=(3, 5)),
     # the paper's order of size: 2,100 scenes, ~6.3 annotated objects each, 80% train -> ~10.5k
     "default": ScanConfig(),
+    # default + furniture in runs and clutter where real rooms keep it (docs/SCANS.md, "Sim-to-real"):
+    # neighbours 1-3 cm apart, floor clutter against furniture, items up to pillow / appliance size
+    # and in proportion to surface area
+    "cluttered": ScanConfig(room=RoomConfig(
+        clearance=0.01, p_side_by_side=0.4, side_gap=(0.0, 0.02), clutter=(4, 10),
+        p_clutter_by_object=0.8, items=(3, 8), items_per_m2=2.0, item_max=(0.6, 0.45, 0.6))),
 }
-DEFAULT_SCENES = {"tiny": 4, "default": 2100}
+DEFAULT_SCENES = {"tiny": 4, "default": 2100, "cluttered": 2100}

@@ -432,9 +432,14 @@ def _subsample(sim: list[RealismCrop], counts: dict[str, int], per_real: int, se
 
 def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: int = 0,
                preset: str = "default", per_real: int = 4, workers: int = 1,
-               figures: str | Path | None = None, k: int = 5, repeats: int = 4) -> dict:
+               figures: str | Path | None = None, k: int = 5, repeats: int = 4, pictures: bool = False) -> dict:
     """Returns the sim-to-real report: statistics of real and simulated crops of the same
-    categories, per category, and the domain classifier's AUC (real vs simulated)."""
+    categories, per category, and the domain classifier's AUC (real vs simulated).
+
+    figures: folder for `crops_real_vs_sim_<preset>.png`; with `pictures`, also the scene
+    pictures of `make_pictures` (fused_scene.png, ...) of a scene of every category."""
+    if pictures and figures is None:
+        raise ValueError("`pictures` needs a `figures` folder")
     import tempfile
     from functools import partial
 
@@ -510,7 +515,14 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
 
         report["completeness_proxy_spearman"] = float(spearmanr(x[ok], y[ok]).statistic)
     if figures is not None:  # last: the figures are the slow part
-        report["figure"] = str(crops_figure(real, by_kind["fitted"], Path(figures) / "crops_real_vs_sim.png"))
+        report["figure"] = str(crops_figure(real, by_kind["fitted"], Path(figures) / f"crops_real_vs_sim_{preset}.png"))
+    if pictures:
+        from synth.scans.scene import simulate_scene
+
+        with tempfile.TemporaryDirectory() as tmp:
+            job = SceneJob("scene0000_00", "train", scene_seed(seed, 0), tuple(CATEGORY_SYNSETS), cfg, "gt", tmp, db_paths)
+            res = simulate_scene(job, keep_debug=True)
+            report["pictures"] = make_pictures(res.debug, res.objects, Path(figures))
     return report
 
 
@@ -559,7 +571,8 @@ def run_cli(args: argparse.Namespace) -> int:
     from cadret.atomic import SHARED, write_text_atomic
 
     report = run_report(args.cads, args.realdata, scenes=args.scenes, seed=args.seed, preset=args.preset,
-                        per_real=args.per_real, workers=args.workers, figures=args.figures)
+                        per_real=args.per_real, workers=args.workers, figures=args.figures,
+                        pictures=args.pictures)
     if args.json:
         write_text_atomic(Path(args.json), json.dumps(report, indent=2, sort_keys=True) + "\n", permissions=SHARED)
     print(markdown(report), end="")
