@@ -30,13 +30,12 @@ def pooled_features(grids: np.ndarray, pool: int = POOL) -> np.ndarray:
 
 def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     """Returns the ROC AUC of `scores` for binary `labels` (Mann-Whitney, ties counted half)."""
-    from scipy.stats import rankdata
-
     s, y = np.asarray(scores, float), np.asarray(labels, bool)
     pos, neg = int(y.sum()), int((~y).sum())
     if pos == 0 or neg == 0:
         raise ValueError("`labels` must hold both classes")
-    ranks = rankdata(s)
+    _, inverse, counts = np.unique(s, return_inverse=True, return_counts=True)
+    ranks = (np.cumsum(counts) - (counts - 1) / 2.0)[inverse]  # 1-based, ties get their mean rank
     return float((ranks[y].sum() - pos * (pos + 1) / 2) / (pos * neg))
 
 
@@ -116,6 +115,11 @@ def domain_auc(a_grids: np.ndarray, b_grids: np.ndarray, k: int = 5, repeats: in
         for test in stratified_folds(y, k, rng):
             train = np.setdiff1d(np.arange(len(y)), test)
             mu, sd = x[train].mean(axis=0), x[train].std(axis=0) + 1e-6
-            w, b = fit_logistic((x[train] - mu) / sd, y[train], ridge=ridge)
-            aucs.append(roc_auc((x[test] - mu) / sd @ w + b, y[test]))
+            xs = (x[train] - mu) / sd
+            # the ridge solution lies in the training rows' span (representer theorem): fit there, exactly
+            lam, u = np.linalg.eigh(xs @ xs.T)  # the n x n Gram matrix: cheaper than an SVD of (n, d)
+            keep = lam > 1e-10 * lam.max()
+            basis = xs.T @ (u[:, keep] / np.sqrt(lam[keep]))  # (d, r) orthonormal, r <= training count
+            beta, b = fit_logistic(xs @ basis, y[train], ridge=ridge)
+            aucs.append(roc_auc((x[test] - mu) / sd @ basis @ beta + b, y[test]))
     return DomainAUC(tuple(aucs), len(xa), len(xb), k, repeats, int(seed))

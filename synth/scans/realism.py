@@ -437,7 +437,7 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
     categories, per category, and the domain classifier's AUC (real vs simulated).
 
     figures: folder for `crops_real_vs_sim_<preset>.png`; with `pictures`, also the scene
-    pictures of `make_pictures` (fused_scene.png, ...) of a scene of every category."""
+    pictures of `make_pictures` (fused_scene.png, ...) of scene 0 of the seen protocol."""
     if pictures and figures is None:
         raise ValueError("`pictures` needs a `figures` folder")
     import tempfile
@@ -452,6 +452,9 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
 
     if preset not in PRESETS:
         raise ValueError(f"`preset` must be one of {sorted(PRESETS)}, got {preset!r}")
+    for name, value in (("scenes", scenes), ("per_real", per_real), ("workers", workers)):
+        if int(value) < 1:
+            raise ValueError(f"`{name}` must be >= 1, got {value}")
     realdata = Path(realdata)
     scene_dir = realdata / "scannet" / "scene0000_00"
     if not scene_dir.is_dir():

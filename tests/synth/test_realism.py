@@ -127,12 +127,30 @@ def test_domain_auc_is_chance_on_one_distribution_and_one_on_trivially_different
     assert again.folds == diff.folds  # seeded
 
 
+def test_domain_auc_fits_in_the_training_span_exactly_as_in_the_full_feature_space():
+    from synth.scans.domain_classifier import fit_logistic, stratified_folds
+
+    rng = np.random.default_rng(5)
+    a, b = _grids(rng, 15, 0.1), _grids(rng, 30, 0.1)
+    got = domain_auc(a, b, k=3, repeats=1, seed=2).folds
+    x = np.vstack([pooled_features(a), pooled_features(b)])
+    y = np.r_[np.ones(15, bool), np.zeros(30, bool)]
+    ref = []
+    for test in stratified_folds(y, 3, np.random.default_rng(np.random.SeedSequence([2, 0]))):
+        train = np.setdiff1d(np.arange(len(y)), test)
+        mu, sd = x[train].mean(axis=0), x[train].std(axis=0) + 1e-6
+        w, c = fit_logistic((x[train] - mu) / sd, y[train])  # all 512 features
+        ref.append(roc_auc((x[test] - mu) / sd @ w + c, y[test]))
+    assert np.allclose(got, ref)
+
+
 def test_domain_auc_needs_two_grids_per_side():
     rng = np.random.default_rng(4)
     with pytest.raises(ValueError, match="2 grids"):
         domain_auc(_grids(rng, 1, 0.1), _grids(rng, 5, 0.1))
 
 
+@pytest.mark.slow
 def test_real_crops_of_scene0000_00(realdata, scene_dir):
     from synth.scans.presets import CATEGORY_SYNSETS
     from synth.scans.realism import real_crops

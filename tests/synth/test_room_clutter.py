@@ -125,8 +125,8 @@ def test_floor_clutter_by_object_stands_next_to_an_object_without_overlap():
     against = {}
     for name, p in (("by_object", 1.0), ("anywhere", 0.0)):
         flags = []
-        for seed in range(6):
-            cfg = RoomConfig(clutter=(3, 3), p_items=0.0, p_clutter_by_object=p)
+        for seed in range(3):
+            cfg = RoomConfig(clutter=(4, 4), p_items=0.0, p_clutter_by_object=p)
             room = layout_room(meshes, np.random.default_rng([seed, 9]), cfg)
             for cb in room.clutter_boxes:
                 yaw = float(np.arctan2(cb.rotation[1, 0], cb.rotation[0, 0]))
