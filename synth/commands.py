@@ -121,6 +121,8 @@ def register_realism(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pictures", action="store_true",
                    help="also the scene pictures (fused_scene.png, object_clean_vs_scanned.png, "
                         "observed_mask.png) into --figures")
+    p.add_argument("--pictures-only", action="store_true",
+                   help="only those scene pictures (no report; about 40 s of CPU)")
     p.set_defaults(func=_run_realism)
 
 
