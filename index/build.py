@@ -5,6 +5,10 @@ stat, so an unchanged database reads no mesh), load the persisted index when its
 matches the catalog and checkpoint hashes and every checksum holds; otherwise (missing,
 stale, damaged) build a new one from the caches and persist it. A warm start therefore
 re-embeds nothing, and a damaged index is rebuilt, never loaded.
+
+The voxelisation runs on every core (``cadret.pool.worker_pool``: forked workers, each reading
+or writing the voxel cache); the encoder runs in the calling process, on the CPU or, with
+``device="cuda"``, on the GPU in half precision (``resolve_device``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from index.embeddings import EmbeddingCache
-from index.faiss_index import CadIndex, CadRecord
+from index.faiss_index import CadIndex, CadRecord, resolve_index_type
 from index.store import IndexCorruptError, IndexMismatchError, IndexStore, StoredIndex
 from readers.voxel_cache import (
     CadVoxels,
@@ -47,6 +51,43 @@ class IndexValidationError(Exception):
 
 def _noop(stage: str, done: int, total: int) -> None:
     return None
+
+
+DEVICES: tuple[str, ...] = ("auto", "cpu", "cuda")
+
+
+def resolve_device(device: str) -> str:
+    """Returns "cpu" or "cuda" for a ``CADRET_DEVICE`` value ("auto": CUDA when torch sees a
+    GPU); ValueError naming ``device`` when it is unknown or CUDA is asked for and absent."""
+    import torch
+
+    if device not in DEVICES:
+        raise ValueError(f"`device` must be one of {DEVICES}, got {device!r}")
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("`device` is cuda but torch sees no CUDA device (CADRET_DEVICE=cpu or auto)")
+    return device
+
+
+def embedding_encoder(encoder, device: str):
+    """Returns what embeds on ``device`` ("cpu"/"cuda"): on the CPU the float32 ``encoder``
+    itself; on CUDA a frozen half-precision copy on the GPU (``model.encoder.FrozenEncoder``)."""
+    if device != "cuda":
+        return encoder
+    import copy
+
+    from model.encoder import FrozenEncoder
+
+    return FrozenEncoder(copy.deepcopy(encoder).to("cuda").eval(), half=True)
+
+
+def default_workers() -> int:
+    """Returns the voxelisation processes of a build: one per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -114,8 +155,8 @@ class _PendingEmbeddings:
     the cache and into their row of ``vectors``."""
 
     def __init__(self, encoder, cache: EmbeddingCache, batch: int, keys: list[str],
-                 vectors: list[np.ndarray | None]) -> None:
-        self.encoder, self.cache, self.batch = encoder, cache, batch
+                 vectors: list[np.ndarray | None], device: str = "cpu") -> None:
+        self.encoder, self.cache, self.batch, self.device = encoder, cache, batch, device
         self.keys, self.vectors = keys, vectors
         self.waiting: list[tuple[int, CadVoxels]] = []  # (row, voxels)
         self.embedded = 0  # objects through the encoder
@@ -136,7 +177,7 @@ class _PendingEmbeddings:
             return
         occ = np.stack([v.occupancy for _, v in self.waiting])  # (B, R, R, R)
         scale = np.stack([v.scale for _, v in self.waiting]).astype(np.float32)  # (B, 3)
-        emb = embed_numpy(self.encoder, occ, scale, batch_size=self.batch, device="cpu")  # (B, E)
+        emb = embed_numpy(self.encoder, occ, scale, batch_size=self.batch, device=self.device)  # (B, E)
         for (row, _), vec in zip(self.waiting, emb, strict=True):
             self.cache.put(self.keys[row], vec)
             self.vectors[row] = vec
@@ -170,6 +211,37 @@ class _Rows:
     embedded: int = 0
 
 
+def cached_voxels(task: tuple[str, str, str, object]) -> tuple[CadVoxels | None, bool, str | None]:
+    """(mesh path, voxel key, voxel cache root, GridSpec) -> (voxels, computed now, error):
+    the cached voxels of one CAD, or voxelised and cached; (None, False, message) when the mesh
+    cannot be voxelised. A top-level function: the build's worker processes run it."""
+    from geometry import MeshLoadError
+
+    mesh_path, key, root, spec = task
+    cache = VoxelCache(root)
+    vox = cache.get(key)
+    if vox is not None:
+        return vox, False, None
+    try:
+        vox = voxelize_cad(mesh_path, spec)
+    except (MeshLoadError, ValueError) as exc:
+        return None, False, str(exc)
+    cache.put(key, vox)
+    return vox, True, None
+
+
+def _voxels_in_order(tasks: list, workers: int):
+    """Yields ``cached_voxels`` of each task in order, on ``workers`` processes (1: here)."""
+    if workers <= 1 or len(tasks) < 2:
+        yield from map(cached_voxels, tasks)
+        return
+    from cadret.pool import worker_pool
+
+    with worker_pool(min(workers, len(tasks))) as pool:
+        # ordered and lazy: rows stay in catalog order, and only a few grids wait in memory
+        yield from pool.imap(cached_voxels, tasks, chunksize=8)
+
+
 def _gather_rows(
     catalog: CatalogSnapshot,
     encoder,
@@ -178,31 +250,31 @@ def _gather_rows(
     spec,
     embed_batch: int,
     progress: ProgressFn,
+    *,
+    workers: int = 1,
+    device: str = "cpu",
 ) -> _Rows:
     """Returns every loadable CAD's row: voxels and embedding from the caches, or computed and
-    cached; the CADs still to embed go through the encoder ``embed_batch`` at a time while the
-    catalog is walked."""
-    from geometry import MeshLoadError
+    cached; the voxels come from ``workers`` processes, and the CADs still to embed go through
+    the encoder ``embed_batch`` at a time while the catalog is walked."""
     from geometry.overlap import pack_grids, surface_shell
 
     rows = _Rows(skipped=list(catalog.refused))
-    pending = _PendingEmbeddings(encoder, embeddings, embed_batch, rows.keys, rows.vectors)
+    pending = _PendingEmbeddings(encoder, embeddings, embed_batch, rows.keys, rows.vectors, device)
     dim = int(encoder.config.embed_dim)
     n = len(catalog.entries)
-    for i, (entry, mesh_hash) in enumerate(zip(catalog.entries, catalog.mesh_hashes, strict=True)):
-        key = voxel_key(mesh_hash, spec)
+    keys = [voxel_key(h, spec) for h in catalog.mesh_hashes]
+    tasks = [(str(e.mesh_path), k, str(voxels.root), spec) for e, k in zip(catalog.entries, keys, strict=True)]
+    for i, (entry, key, (vox, computed, error)) in enumerate(
+        zip(catalog.entries, keys, _voxels_in_order(tasks, workers), strict=True)
+    ):
         vec = embeddings.get(key, dim)
-        vox = voxels.get(key)
         if vox is None:
-            try:
-                vox = voxelize_cad(entry.mesh_path, spec)
-            except (MeshLoadError, ValueError) as exc:
-                rows.skipped.append({"path": _relative(entry.mesh_path, catalog.root), "error": str(exc)})
-                log.warning("skipping %s: %s", entry.cad_id, exc)
-                progress("voxelize", i + 1, n)
-                continue
-            voxels.put(key, vox)
-            rows.voxelized += 1
+            rows.skipped.append({"path": _relative(entry.mesh_path, catalog.root), "error": error})
+            log.warning("skipping %s: %s", entry.cad_id, error)
+            progress("voxelize", i + 1, n)
+            continue
+        rows.voxelized += int(computed)
         rows.records.append(_cad_record(entry, vox, catalog.root))
         rows.keys.append(key)
         rows.vectors.append(vec)
@@ -226,11 +298,15 @@ def build_index(
     spec=None,
     embed_batch: int = 64,
     progress: ProgressFn | None = None,
+    workers: int | None = None,
+    device: str = "cpu",
 ) -> BuildResult:
     """Returns a new index over ``catalog`` embedded by ``encoder`` (model.encoder.Encoder).
 
-    Meshes that cannot be loaded are skipped and listed in ``BuildResult.skipped``.
-    Raises ValueError when no CAD at all could be voxelised.
+    ``workers`` voxelising processes (None: one per core); ``device`` "cpu" or "cuda" (the
+    encoder as ``embedding_encoder`` gives it, and the FAISS GPU copy). Meshes that cannot be
+    loaded are skipped and listed in ``BuildResult.skipped``. Raises ValueError when no CAD at
+    all could be voxelised.
     """
     from geometry import GridSpec
 
@@ -240,18 +316,20 @@ def build_index(
     cache_dir = Path(cache_dir)
     rows = _gather_rows(
         catalog,
-        encoder,
+        embedding_encoder(encoder, device),
         VoxelCache(cache_dir / "voxels"),
-        EmbeddingCache(cache_dir / "embeddings", checkpoint_hash),
+        embedding_cache(cache_dir, checkpoint_hash, device),
         spec,
         embed_batch,
         progress,
+        workers=default_workers() if workers is None else workers,
+        device=device,
     )
     if not rows.records:
         raise ValueError(f"no CAD of {catalog.root} could be voxelised ({len(rows.skipped)} skipped)")
     progress("index", 0, 1)
     index = CadIndex(np.stack(rows.vectors).astype(np.float32), rows.records, index_type,  # (N, E)
-                     grids=np.stack(rows.grids))
+                     grids=np.stack(rows.grids), device=device)
     progress("index", 1, 1)
     return BuildResult(
         index=index,
@@ -262,6 +340,12 @@ def build_index(
         embedded=rows.embedded,
         seconds=time.perf_counter() - start,
     )
+
+
+def embedding_cache(cache_dir: Path | str, checkpoint_hash: str, device: str = "cpu") -> EmbeddingCache:
+    """Returns the embedding cache of a checkpoint for ``device``'s precision (CUDA: float16)."""
+    return EmbeddingCache(Path(cache_dir) / "embeddings", checkpoint_hash,
+                          precision="fp16" if device == "cuda" else "fp32")
 
 
 def probe_rows(count: int, probes: int) -> np.ndarray:
@@ -280,6 +364,7 @@ def validate_index(
     probes: int = 64,
     tie_tolerance: float = 1e-4,
     progress: ProgressFn | None = None,
+    device: str = "cpu",
 ) -> None:
     """Checks a built index: the count, and that every probed CAD retrieves itself first.
 
@@ -305,7 +390,7 @@ def validate_index(
         grids.append(vox)
     occ = np.stack([g.occupancy for g in grids])
     scale = np.stack([g.scale for g in grids]).astype(np.float32)
-    emb = embed_numpy(encoder, occ, scale, device="cpu")  # (P, E)
+    emb = embed_numpy(embedding_encoder(encoder, device), occ, scale, device=device)  # (P, E)
     scores, found = index.search(emb, 1)
     own = np.einsum("pe,pe->p", emb / np.linalg.norm(emb, axis=1, keepdims=True), index.embeddings[rows])
     for p, row in enumerate(rows):
@@ -330,13 +415,17 @@ def load_or_build(
     progress: ProgressFn | None = None,
     make_current: bool = True,
     checkpoint_path: Path | str | None = None,
+    workers: int | None = None,
+    device: str = "cpu",
 ) -> tuple[StoredIndex, BuildResult | None]:
     """Returns the index for (catalog, checkpoint): loaded when the store matches, else built.
 
     The second value is the build result when a build happened (None on a warm load). With
     ``make_current=False`` a new build is persisted without moving the store's `CURRENT` (the
     caller does it after swapping it in). ``checkpoint_path`` (the folder ``loaded_checkpoint`` came from) is
-    recorded in the manifest of a new build.
+    recorded in the manifest of a new build. ``index_type`` "auto" is resolved by the catalog's
+    size (``index.faiss_index.resolve_index_type``); ``device`` "auto", "cpu" or "cuda"
+    (``resolve_device``); ``workers`` as ``build_index``'s.
     """
     from geometry import GridSpec
 
@@ -348,11 +437,14 @@ def load_or_build(
     progress("catalog", 0, 1)
     catalog = scan_catalog(cad_root, file_hasher(cache_dir / "voxels"), spec)
     progress("catalog", 1, 1)
+    index_type = resolve_index_type(index_type, len(catalog.entries))
+    device = resolve_device(device)
     try:
         stored = store.load(
             expected_checkpoint_hash=loaded_checkpoint.content_hash,
             expected_catalog_hash=catalog.catalog_hash,
             expected_index_type=index_type,
+            device=device,
         )
         log.info("loaded index %s (%d CADs) from %s", stored.manifest.version, stored.index.size, stored.path)
         return stored, None
@@ -372,6 +464,8 @@ def load_or_build(
         spec=spec,
         embed_batch=embed_batch,
         progress=progress,
+        workers=workers,
+        device=device,
     )
     validate_index(
         result,
@@ -380,6 +474,7 @@ def load_or_build(
         expected_count=len(catalog.entries) + len(catalog.refused) - len(result.skipped),
         probes=validate_probes,
         progress=progress,
+        device=device,
     )
     progress("persist", 0, 1)
     stored = store.save(

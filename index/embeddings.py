@@ -2,7 +2,9 @@
 
 Entries live in ``<root>/<checkpoint_hash[:32]>/<voxel_key[:2]>/<voxel_key>.npy``; a new
 checkpoint gets a new folder, so changing the model never serves stale embeddings and
-switching back to an old checkpoint re-embeds nothing.
+switching back to an old checkpoint re-embeds nothing. Embeddings computed in half precision
+(the encoder on CUDA) live apart, in ``<checkpoint_hash[:32]>-fp16``: they differ from the
+float32 ones in the last digits, and a CPU build must stay bit for bit the CPU build.
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ from cadret.atomic import write_bytes_atomic
 class EmbeddingCache:
     """On-disk embedding cache for one checkpoint; counters ``hits`` and ``misses``."""
 
-    def __init__(self, root: Path | str, checkpoint_hash: str) -> None:
+    def __init__(self, root: Path | str, checkpoint_hash: str, precision: str = "fp32") -> None:
         if not checkpoint_hash:
             raise ValueError("`checkpoint_hash` must be a non-empty string")
-        self.root = Path(root) / checkpoint_hash[:32]
+        if precision not in ("fp32", "fp16"):
+            raise ValueError(f"`precision` must be fp32 or fp16, got {precision!r}")
+        self.root = Path(root) / (checkpoint_hash[:32] + ("" if precision == "fp32" else "-fp16"))
         self.checkpoint_hash = checkpoint_hash
         self._lock = threading.Lock()
         self.hits = 0

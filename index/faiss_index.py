@@ -7,6 +7,11 @@ Index types:
 - ``"flat"`` (default): ``faiss.IndexFlatIP``, exact.
 - ``"hnsw"``: ``faiss.IndexHNSWFlat`` (graph, approximate) for large databases.
 - ``"ivf"``: ``faiss.IndexIVFFlat`` with a flat inner-product quantizer (approximate).
+- ``"auto"`` (what a build is asked for; never stored): ``resolve_index_type`` picks flat up to
+  ``AUTO_FLAT_MAX`` CADs, HNSW above (bench/bench_ann.py, docs/benchmarks/scale.md).
+
+On ``device="cuda"`` with a FAISS built with GPU support, unfiltered searches of a flat or IVF
+index run on a GPU copy; the CPU index stays the one persisted and the one filters use.
 
 Filtered search (an ``allowed`` set and/or ``excluded`` rows) is exact whatever the index
 type when the filter keeps few rows (brute force over the kept rows, which we hold in memory
@@ -27,6 +32,16 @@ from geometry.overlap import popcounts
 from geometry.placement import unit_box_matrices
 
 INDEX_TYPES: tuple[str, ...] = ("flat", "hnsw", "ivf")
+# what `CADRET_INDEX_TYPE` / `--index-type` accept: a type, or "auto" (`resolve_index_type`)
+INDEX_CHOICES: tuple[str, ...] = ("auto", *INDEX_TYPES)
+
+# "auto" keeps exact search up to this many CADs: one exact query stays <= 2 ms there
+# (bench/bench_ann.py --flat-sweep; docs/benchmarks/scale.md), then HNSW, the measured winner
+AUTO_FLAT_MAX = 100_000
+HNSW_M = 32
+HNSW_EF_CONSTRUCTION = 80
+# efSearch of a query for k results: recall@100 >= 0.95 at 1M (bench/bench_ann.py)
+HNSW_EF_SEARCH = 128
 
 # below this share of kept rows a filtered query is answered by exact brute force
 _EXACT_SHARE = 0.05
@@ -80,16 +95,40 @@ class CadRecord:
             raise ValueError(f"id map row lacks field {exc.args[0]!r}") from None
 
 
+def resolve_index_type(index_type: str, count: int) -> str:
+    """Returns the FAISS index type to build for ``count`` CADs ("auto": by size)."""
+    if index_type == "auto":
+        return "flat" if count <= AUTO_FLAT_MAX else "hnsw"
+    if index_type not in INDEX_TYPES:
+        raise ValueError(f"`index_type` must be one of {INDEX_CHOICES}, got {index_type!r}")
+    return index_type
+
+
+def faiss_gpus() -> int:
+    """Returns the GPUs FAISS can use (0 with faiss-cpu, which has no GPU code)."""
+    if not hasattr(faiss, "StandardGpuResources"):
+        return 0
+    return int(faiss.get_num_gpus())
+
+
 def _normalise_rows(x: np.ndarray, name: str) -> np.ndarray:
-    """Returns float32 C-contiguous rows of unit norm; ValueError for NaN/inf or zero rows."""
+    """Returns float32 C-contiguous rows of unit norm; ValueError for NaN/inf or zero rows.
+
+    Rows already of unit norm are returned as they are, not copied: a memory-mapped store
+    array stays mapped (shared by the processes that map it).
+    """
     x = np.ascontiguousarray(x, dtype=np.float32)
     if x.ndim != 2:
         raise ValueError(f"`{name}` must have shape (N, E), got {x.shape}")
-    if not np.all(np.isfinite(x)):
+    # einsum: the squared norms without an (N, E) temporary
+    sq = np.einsum("ij,ij->i", x, x, dtype=np.float64)  # (N,)
+    if not np.all(np.isfinite(sq)):
         raise ValueError(f"`{name}` contains NaN or infinite values")
-    norms = np.linalg.norm(x, axis=1, keepdims=True)  # (N, 1)
-    if x.shape[0] and float(norms.min()) <= 1e-12:
+    if x.shape[0] and float(sq.min()) <= 1e-24:
         raise ValueError(f"`{name}` contains a zero vector")
+    if x.shape[0] == 0 or float(np.abs(sq - 1.0).max()) <= 1e-5:
+        return x
+    norms = np.sqrt(sq)[:, None]  # (N, 1)
     return np.ascontiguousarray(x / np.maximum(norms, 1e-12), dtype=np.float32)
 
 
@@ -102,8 +141,8 @@ def _make_faiss(
         index = faiss.IndexFlatIP(dim)
     elif index_type == "hnsw":
         index = faiss.IndexHNSWFlat(dim, hnsw_m, faiss.METRIC_INNER_PRODUCT)
-        index.hnsw.efConstruction = 80
-        index.hnsw.efSearch = 64
+        index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION
+        index.hnsw.efSearch = HNSW_EF_SEARCH
     elif index_type == "ivf":
         # FAISS wants >= 39 training points per list; a tiny database gets one list
         nlist = ivf_nlist or max(1, min(int(4 * np.sqrt(max(n, 1))), n // 39))
@@ -134,7 +173,10 @@ class CadIndex:
         faiss_index: an already built FAISS index over the same rows (loading from disk).
         grids: (N, R^3 / 8) uint8, each CAD's surface shell (``geometry.overlap.surface_shell``
             of its solid grid) bit-packed, row-aligned: what re-ranking compares queries with;
-            None: no re-ranking.
+            None: no re-ranking. Kept as given when already uint8 and C-contiguous (a
+            memory-mapped store file stays mapped).
+        device: "cpu", or "cuda": unfiltered searches of a flat or IVF index on a GPU copy
+            when FAISS has GPU support (``faiss_gpus``), else on the CPU.
     """
 
     def __init__(
@@ -143,10 +185,11 @@ class CadIndex:
         records: Sequence[CadRecord],
         index_type: str = "flat",
         *,
-        hnsw_m: int = 32,
+        hnsw_m: int = HNSW_M,
         ivf_nlist: int | None = None,
         faiss_index: faiss.Index | None = None,
         grids: np.ndarray | None = None,
+        device: str = "cpu",
     ) -> None:
         if index_type not in INDEX_TYPES:
             raise ValueError(f"`index_type` must be one of {INDEX_TYPES}, got {index_type!r}")
@@ -173,7 +216,7 @@ class CadIndex:
         self.grids: np.ndarray | None = None
         self.grid_counts: np.ndarray | None = None  # (N,) occupied voxels of each grid
         if grids is not None:
-            grids = np.ascontiguousarray(grids, dtype=np.uint8)
+            grids = np.ascontiguousarray(grids, dtype=np.uint8)  # no copy when it already is
             if grids.ndim != 2 or grids.shape[0] != len(self.records):
                 raise ValueError(f"`grids` must have shape ({len(self.records)}, R^3 / 8), got {grids.shape}")
             self.grids = grids
@@ -187,6 +230,10 @@ class CadIndex:
                 f"{len(self.records)} x {self.dimension}"
             )
         self.faiss = faiss_index
+        self._gpu: faiss.Index | None = None
+        if device == "cuda" and index_type in ("flat", "ivf") and faiss_gpus() > 0:
+            self._gpu_resources = faiss.StandardGpuResources()  # must outlive the GPU index
+            self._gpu = faiss.index_cpu_to_gpu(self._gpu_resources, 0, faiss_index)
 
     # ----------------------------------------------------------------- id map
     @property
@@ -313,6 +360,9 @@ class CadIndex:
         self, q: np.ndarray, k: int, mask: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Returns FAISS top-k, restricted to ``mask`` (N,) bool when given."""
+        if mask is None and self._gpu is not None:
+            s, r = self._gpu.search(q, k)
+            return s.astype(np.float32), r.astype(np.int64)
         params = None
         selector = None
         if mask is not None:
@@ -320,7 +370,7 @@ class CadIndex:
             selector = faiss.IDSelectorBitmap(self.size, faiss.swig_ptr(bits))
         if self.index_type == "hnsw":
             params = faiss.SearchParametersHNSW()
-            params.efSearch = max(64, 2 * k)
+            params.efSearch = max(HNSW_EF_SEARCH, k)
         elif self.index_type == "ivf":
             params = faiss.SearchParametersIVF()
             params.nprobe = self.faiss.nprobe
@@ -336,6 +386,16 @@ class CadIndex:
     def faiss_bytes(self) -> bytes:
         """Returns the FAISS index serialised (``faiss.serialize_index``)."""
         return faiss.serialize_index(self.faiss).tobytes()
+
+    @staticmethod
+    def faiss_from_file(path) -> faiss.Index:
+        """Returns the FAISS index of a file written from `faiss_bytes`, its vectors memory-mapped
+        (``IO_FLAG_MMAP_IFC``: the pages are the file's, shared by every process mapping it);
+        ValueError when it does not parse."""
+        try:
+            return faiss.read_index(str(path), faiss.IO_FLAG_MMAP_IFC)
+        except RuntimeError as exc:
+            raise ValueError(f"not a FAISS index: {exc}") from None
 
     @staticmethod
     def faiss_from_bytes(data: bytes) -> faiss.Index:

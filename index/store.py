@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from cadret.atomic import fsync_dir, write_bytes_atomic, write_text_atomic
-from cadret.digest import sha256_bytes
+from cadret.digest import sha256_bytes, sha256_file
 from cadret.locks import locked
 from index.faiss_index import CadIndex, CadRecord
 
@@ -247,8 +247,10 @@ class IndexStore:
         expected_checkpoint_hash: str | None = None,
         expected_catalog_hash: str | None = None,
         expected_index_type: str | None = None,
+        device: str = "cpu",
     ) -> StoredIndex:
-        """Returns the verified index of ``version`` (default: `CURRENT`).
+        """Returns the verified index of ``version`` (default: `CURRENT`), its embeddings, grids
+        and FAISS codes memory-mapped from the version's files; ``device`` as ``CadIndex``'s.
 
         Raises:
             FileNotFoundError: the store holds no current version.
@@ -276,34 +278,34 @@ class IndexStore:
             if expected is not None and stored != expected:
                 raise IndexMismatchError(manifest_path, name, stored, expected)
 
-        blobs: dict[str, bytes] = {}
         for name in FILES:
             path = folder / name
             meta = manifest.files.get(name)
             if not isinstance(meta, dict) or "sha256" not in meta:
                 raise IndexCorruptError(manifest_path, f"no checksum for {name}")
             try:
-                data = path.read_bytes()
+                digest = sha256_file(path)  # streamed: the large files are mapped, never read whole
             except FileNotFoundError:
                 raise IndexCorruptError(path, "missing") from None
-            if sha256_bytes(data) != meta["sha256"]:
+            if digest != meta["sha256"]:
                 raise IndexCorruptError(path, "checksum mismatch (file damaged)")
-            blobs[name] = data
 
+        # the large arrays are memory-mapped, not copied: the processes serving one version
+        # share their pages (a version folder is never modified, only deleted once unused)
         try:
-            fidx = CadIndex.faiss_from_bytes(blobs["index.faiss"])
+            fidx = CadIndex.faiss_from_file(folder / "index.faiss")
         except ValueError as exc:
             raise IndexCorruptError(folder / "index.faiss", str(exc)) from None
         try:
-            emb = np.load(io.BytesIO(blobs["embeddings.npy"]), allow_pickle=False)
+            emb = np.load(folder / "embeddings.npy", mmap_mode="r", allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
             raise IndexCorruptError(folder / "embeddings.npy", f"does not parse ({exc})") from None
         try:
-            grids = np.load(io.BytesIO(blobs["grids.npy"]), allow_pickle=False)
+            grids = np.load(folder / "grids.npy", mmap_mode="r", allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
             raise IndexCorruptError(folder / "grids.npy", f"does not parse ({exc})") from None
         try:
-            records = [CadRecord.from_json(r) for r in json.loads(blobs["idmap.json"])]
+            records = [CadRecord.from_json(r) for r in json.loads((folder / "idmap.json").read_bytes())]
         except (ValueError, TypeError) as exc:
             raise IndexCorruptError(folder / "idmap.json", f"does not parse ({exc})") from None
         if len(records) != manifest.count or emb.shape != (manifest.count, manifest.dimension):
@@ -313,7 +315,7 @@ class IndexStore:
                 f"({len(records)} ids, embeddings {emb.shape})",
             )
         try:
-            index = CadIndex(emb, records, manifest.index_type, faiss_index=fidx, grids=grids)
+            index = CadIndex(emb, records, manifest.index_type, faiss_index=fidx, grids=grids, device=device)
         except ValueError as exc:
             raise IndexCorruptError(folder / "index.faiss", str(exc)) from None
         return StoredIndex(manifest=manifest, index=index, path=folder)

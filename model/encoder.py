@@ -235,22 +235,28 @@ class FrozenEncoder:
         encoder: the network; traced on its own device, in eval mode, without gradients.
         optimize: on CPU, also run ``torch.jit.optimize_for_inference`` (default); False
             keeps the plain frozen graph (for comparison: bench/bench_encoder.py --serving).
+        half: on CUDA, run the graph in float16 (``encoder`` is converted to half, so pass a
+            copy); inputs and embeddings stay float32 at the graph's boundary.
     """
 
-    def __init__(self, encoder: Encoder, optimize: bool = True) -> None:
+    def __init__(self, encoder: Encoder, optimize: bool = True, half: bool = False) -> None:
         if not isinstance(encoder, Encoder):
             raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
         if encoder.training:
             raise ValueError("`encoder` must be in eval mode (call .eval()) to be frozen")
         self.config = encoder.config
         self.device = next(encoder.parameters()).device
+        if half and self.device.type != "cuda":
+            raise ValueError(f"`half` needs an encoder on CUDA, this one is on {self.device}")
+        self.half = bool(half)
         r = encoder.config.resolution
         example = (
             torch.zeros(2, 1, r, r, r, device=self.device),
             torch.full((2, encoder.config.scale_dim), 0.5, device=self.device),
         )
         with torch.no_grad():
-            traced = torch.jit.trace(_Unchecked(encoder).eval(), example, check_trace=False)
+            module = _Unchecked(encoder.half() if half else encoder, half).eval()
+            traced = torch.jit.trace(module, example, check_trace=False)
             graph = torch.jit.freeze(traced)
             if optimize and self.device.type == "cpu" and torch.backends.mkldnn.is_available():
                 # the graph's convolutions as oneDNN ops on oneDNN tensors (weights converted
@@ -268,13 +274,16 @@ class FrozenEncoder:
 
 
 class _Unchecked(nn.Module):
-    """``Encoder._embed`` as a module's forward, for tracing."""
+    """``Encoder._embed`` as a module's forward, for tracing (``half``: float16 inside)."""
 
-    def __init__(self, encoder: Encoder) -> None:
+    def __init__(self, encoder: Encoder, half: bool = False) -> None:
         super().__init__()
         self.encoder = encoder
+        self.half = half
 
     def forward(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        if self.half:
+            return self.encoder._embed(x.half(), scale.half()).float()
         return self.encoder._embed(x, scale)
 
 

@@ -141,7 +141,7 @@ def _run(tasks: list, workers: int, progress: bool) -> list[dict]:
             if bar:
                 bar.update()
     else:
-        from synth.pool import worker_pool
+        from cadret.pool import worker_pool
 
         with worker_pool(workers) as pool:
             for e in pool.imap_unordered(_write_model, tasks, chunksize=16):

@@ -29,7 +29,7 @@ from readers.ground_truth import GroundTruthEntry, write_ground_truth
 from readers.scan2cad import write_annotations
 from readers.scans_manifest import write_manifest
 from readers.splits import Splits, splits_path, write_splits
-from synth.pool import worker_pool
+from cadret.pool import worker_pool
 from synth.scans.annotate import SCALE_TAU, TOP_K, rank_ground_truth, similarity_matrix
 from synth.scans.output import staged_folder
 from synth.scans.presets import (

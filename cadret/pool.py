@@ -1,4 +1,4 @@
-"""A process pool for the generators that is safe to start from a server process.
+"""A process pool (the generators, the index build's voxelisation) safe to start from a server process.
 
 Workers are forked (cheap, no re-import) and reset SIGINT/SIGTERM to their defaults: a
 fork of uvicorn (or any process with Python signal handlers) would otherwise inherit
