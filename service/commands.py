@@ -16,7 +16,7 @@ def register(subparsers) -> None:
     p.add_argument("--cads", type=Path, default=None, help="CAD folder (CADRET_CAD_ROOT)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (CADRET_CHECKPOINT)")
     p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (CADRET_CACHE_DIR)")
-    p.add_argument("--index-type", choices=("flat", "hnsw", "ivf"), default=None)
+    p.add_argument("--index-type", choices=("auto", "flat", "hnsw", "ivf"), default=None)
     p.add_argument("--processes", type=int, default=None,
                    help="server processes (CADRET_PROCESSES, default one per core, at most 4)")
     p.set_defaults(func=_serve)

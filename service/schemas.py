@@ -330,7 +330,7 @@ class IndexInfo(BaseModel):
 class RebuildRequest(_Strict):
     cad_root: str | None = Field(None, description="new CAD folder, under CADRET_ALLOWED_ROOTS")
     checkpoint: str | None = Field(None, description="new checkpoint folder, under CADRET_ALLOWED_ROOTS")
-    index_type: Literal["flat", "hnsw", "ivf"] | None = None
+    index_type: Literal["auto", "flat", "hnsw", "ivf"] | None = None
 
 
 class JobInfo(BaseModel):

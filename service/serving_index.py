@@ -63,8 +63,9 @@ def build_serving_index(
         progress=progress,
         make_current=swap_current,
         checkpoint_path=checkpoint,
+        device=settings.device,
     )
-    serving = serving_index_of(stored, loaded, checkpoint, cad_root)
+    serving = serving_index_of(stored, loaded, checkpoint, cad_root, settings.device)
     return ServingBuildResult(serving=serving, store=IndexStore(settings.index_dir), built=result is not None)
 
 
@@ -77,25 +78,29 @@ def load_serving_version(settings: Settings, version: str) -> ServingIndex:
     Raises:
         IndexCorruptError / IndexMismatchError: a damaged version, or a changed checkpoint.
     """
+    from index.build import resolve_device
     from index.store import IndexMismatchError, IndexStore
     from model.checkpoint import load_checkpoint
 
-    stored = IndexStore(settings.index_dir).load(version)
+    stored = IndexStore(settings.index_dir).load(version, device=resolve_device(settings.device))
     m = stored.manifest
     checkpoint = Path(m.checkpoint_path) if m.checkpoint_path else resolve_checkpoint(settings)
     loaded = load_checkpoint(checkpoint)
     if loaded.content_hash != m.checkpoint_hash:
         raise IndexMismatchError(stored.path / "manifest.json", "checkpoint_hash", m.checkpoint_hash,
                                  f"{loaded.content_hash} (the checkpoint in {checkpoint})")
-    return serving_index_of(stored, loaded, checkpoint, Path(m.catalog_root))
+    return serving_index_of(stored, loaded, checkpoint, Path(m.catalog_root), settings.device)
 
 
-def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path) -> ServingIndex:
+def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path, device: str = "cpu") -> ServingIndex:
     """Returns the ServingIndex of a loaded store version and the checkpoint it was embedded with
-    (and that checkpoint's confidence calibration, when it has one)."""
+    (and that checkpoint's confidence calibration, when it has one); the query encoder on
+    ``device`` (``CADRET_DEVICE``; on CUDA in half precision, as the build embeds there)."""
+    from index.build import embedding_encoder, resolve_device
     from model.encoder import FrozenEncoder
     from readers.calibration import read_calibration
 
+    device = resolve_device(device)
     try:
         calibration = read_calibration(checkpoint)
     except ValueError as exc:  # a damaged calibration costs the confidence map, not the service
@@ -105,7 +110,7 @@ def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path) -> Servin
         index=stored.index,
         manifest=stored.manifest,
         # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
-        encoder=FrozenEncoder(loaded.encoder),
+        encoder=FrozenEncoder(loaded.encoder) if device == "cpu" else embedding_encoder(loaded.encoder, device),
         checkpoint_path=Path(checkpoint),
         checkpoint_record=dict(loaded.record),
         cad_root=Path(cad_root),

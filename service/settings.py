@@ -67,7 +67,16 @@ class Settings(BaseSettings):
     )
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
-    index_type: Literal["flat", "hnsw", "ivf"] = "flat"
+    index_type: Literal["auto", "flat", "hnsw", "ivf"] = Field(
+        "auto",
+        description="FAISS index of a build; auto: exact (flat) up to 100,000 CADs, HNSW above "
+        "(index.faiss_index.AUTO_FLAT_MAX, docs/benchmarks/scale.md)",
+    )
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "cpu",
+        description="where the encoder (and a GPU FAISS, when installed) runs for queries and "
+        "index builds; cuda: the encoder in half precision; auto: cuda when torch sees a GPU",
+    )
     processes: int = Field(
         default_factory=_default_processes, ge=1, le=64,
         description="server processes of `cadret serve` (each loads the index and runs its own "

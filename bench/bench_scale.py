@@ -1,0 +1,175 @@
+"""ShapeNet size end to end: `cadret index build` and `cadret serve` on a 51,300-model database.
+
+    cadret synth cads --out DB --count 51300 --seed 0                    # once, ~4 min quiet
+    nice .venv/bin/python bench/bench_scale.py build --cads DB --work DIR [--types flat hnsw]
+    nice .venv/bin/python bench/bench_scale.py serve --cads DB --work DIR [--starts 3]
+    nice .venv/bin/python bench/bench_pipeline.py --cads DB --cache DIR/cache   # /retrieve p50/p99
+
+``build`` runs `cadret index build` as a child process, once per index type, into
+``DIR/cache`` (voxel and embedding caches) and ``DIR/store-<type>``: the first is the cold
+build (empty caches: every mesh voxelised on all cores, every CAD embedded), the next ones read
+the caches and only build FAISS. For each: wall and CPU seconds (the build and its voxelising
+workers), peak RSS of the largest process, and the index version's size on disk.
+
+``serve`` times `cadret serve` (one process) from start to the first 200 of
+``/health/ready``: cold (no index store in ``DIR/cache``: built from the warm caches) then
+``--starts`` warm starts (the store loaded). Then it starts `cadret serve --processes 1` and
+``--processes 2`` and reads every server process's ``/proc/<pid>/smaps_rollup``: the target is
+the PSS of the two processes together at most 1.5x the RSS of one (the index's embeddings,
+grids and FAISS vectors are memory-mapped from the store and shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.serving import free_port, stop_server, wait_ready  # noqa: E402
+
+CHECKPOINT = REPO / "checkpoints" / "default"
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _du(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def build(args) -> list[dict]:
+    rows = []
+    cache = args.work / "cache"
+    for index_type in args.types:
+        store = args.work / f"store-{index_type}"
+        shutil.rmtree(store, ignore_errors=True)
+        cmd = [sys.executable, "-m", "cadret", "index", "build", "--cads", str(args.cads),
+               "--checkpoint", str(CHECKPOINT), "--out", str(store), "--cache-dir", str(cache),
+               "--index-type", index_type]
+        if args.workers:
+            cmd += ["--workers", str(args.workers)]
+        cold = not (cache / "voxels").is_dir()
+        cpu0, t0 = _children_cpu(), time.perf_counter()
+        out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
+        wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
+        version = store / "versions" / (store / "CURRENT").read_text().strip()
+        row = {"stage": "build", "index_type": index_type, "caches": "cold" if cold else "warm",
+               "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+               "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024),
+               "index_mb": round(_du(version) / 2**20, 1), "load": os.getloadavg()[0],
+               "output": out.stdout.strip().splitlines()[-1]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def _serve(args, processes: int, port: int, log):
+    env = dict(os.environ, CADRET_CAD_ROOT=str(args.cads), CADRET_CHECKPOINT=str(CHECKPOINT),
+               CADRET_CACHE_DIR=str(args.work / "cache"), CADRET_PROCESSES=str(processes))
+    env.pop("CADRET_INDEX_DIR", None)
+    return subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)], cwd=REPO, env=env,
+                            stdout=log, stderr=subprocess.STDOUT)
+
+
+def _rollup(pid: int) -> dict[str, int]:
+    """Returns the kB fields of /proc/<pid>/smaps_rollup (Rss, Pss, ...)."""
+    out = {}
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
+        key, value = line.split(":", 1)
+        out[key.strip()] = int(value.split()[0])
+    return out
+
+
+def _server_pids(proc: subprocess.Popen, processes: int) -> list[int]:
+    if processes == 1:
+        return [proc.pid]
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    return [int(c) for c in children]
+
+
+def serve(args) -> list[dict]:
+    import httpx
+
+    rows = []
+    log = open(args.work / "serve.log", "w")
+    starts = []
+    shutil.rmtree(args.work / "cache" / "index", ignore_errors=True)  # the first start is cold
+    for i in range(args.starts + 1):
+        port = free_port()
+        t0 = time.perf_counter()
+        proc = _serve(args, 1, port, log)
+        try:
+            wait_ready(proc, port, "cadret serve", timeout=3600)
+            starts.append(time.perf_counter() - t0)
+        finally:
+            stop_server(proc)
+        row = {"stage": "start", "kind": "cold" if i == 0 else "warm", "seconds": round(starts[-1], 2),
+               "load": os.getloadavg()[0]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    rows.append({"stage": "warm start median", "seconds": round(statistics.median(starts[1:]), 2)})
+    print(json.dumps(rows[-1]), flush=True)
+
+    memory = {}
+    for processes in (1, 2):
+        port = free_port()
+        proc = _serve(args, processes, port, log)
+        try:
+            wait_ready(proc, port, "cadret serve", timeout=600)
+            with httpx.Client(timeout=5, limits=httpx.Limits(max_keepalive_connections=0)) as http:
+                deadline = time.time() + 120
+                pids: list[int] = []
+                while time.time() < deadline:  # every server process ready
+                    pids = _server_pids(proc, processes)
+                    seen = {http.get(f"http://127.0.0.1:{port}/health/ready").json()["pid"] for _ in range(20)}
+                    if len(pids) == processes and seen >= set(pids):
+                        break
+                    time.sleep(0.5)
+            roll = [_rollup(p) for p in pids]
+            memory[processes] = roll
+            row = {"stage": "memory", "processes": processes, "rss_mb": [round(r["Rss"] / 1024) for r in roll],
+                   "pss_mb": [round(r["Pss"] / 1024) for r in roll],
+                   "shared_file_mb": [round(r.get("Shared_Clean", 0) / 1024) for r in roll]}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        finally:
+            stop_server(proc)
+    one = memory[1][0]["Rss"]
+    two = sum(r["Pss"] for r in memory[2])
+    rows.append({"stage": "memory ratio", "two_pss_over_one_rss": round(two / one, 2)})
+    print(json.dumps(rows[-1]), flush=True)
+    log.close()
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=("build", "serve"))
+    ap.add_argument("--cads", type=Path, required=True)
+    ap.add_argument("--work", type=Path, required=True, help="caches, stores and logs")
+    ap.add_argument("--types", nargs="+", default=["flat", "hnsw"], help="index types to build, in order")
+    ap.add_argument("--workers", type=int, default=None, help="voxelising processes (default: every core)")
+    ap.add_argument("--starts", type=int, default=3, help="warm starts")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = build(args) if args.what == "build" else serve(args)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
