@@ -82,6 +82,25 @@ def embedding_encoder(encoder, device: str):
     return FrozenEncoder(copy.deepcopy(encoder).to("cuda").eval(), half=True)
 
 
+def embed_grids(encoder, occupancy: np.ndarray, scale: np.ndarray, batch: int, device: str = "cpu") -> np.ndarray:
+    """Returns the (N, E) embeddings of CAD grids (N, R, R, R) with scales (N, 3), ``batch`` at a
+    time, each call padded to exactly ``batch`` rows: the CPU kernels differ in the last bits
+    between batch sizes (not between rows or their neighbours), so a CAD's embedding does not
+    depend on which CADs happened to be embedded with it (a local build, a partial rebuild
+    and a Ray build give the same bits)."""
+    from model.encoder import embed_numpy
+
+    n, r = occupancy.shape[0], occupancy.shape[1]
+    out = np.empty((n, int(encoder.config.embed_dim)), dtype=np.float32)
+    occ_pad = np.zeros((batch, r, r, r), dtype=bool)
+    scale_pad = np.full((batch, scale.shape[1]), 1.0 / np.sqrt(scale.shape[1]), dtype=np.float32)
+    for start in range(0, n, batch):
+        m = min(batch, n - start)
+        occ_pad[:m], scale_pad[:m] = occupancy[start:start + m], scale[start:start + m]
+        out[start:start + m] = embed_numpy(encoder, occ_pad, scale_pad, batch_size=batch, device=device)[:m]
+    return out
+
+
 def default_workers() -> int:
     """Returns the voxelisation processes of a build: one per core this process may use."""
     try:
@@ -171,13 +190,11 @@ class _PendingEmbeddings:
 
     def flush(self) -> None:
         """Embeds every queued row."""
-        from model.encoder import embed_numpy
-
         if not self.waiting:
             return
         occ = np.stack([v.occupancy for _, v in self.waiting])  # (B, R, R, R)
         scale = np.stack([v.scale for _, v in self.waiting]).astype(np.float32)  # (B, 3)
-        emb = embed_numpy(self.encoder, occ, scale, batch_size=self.batch, device=self.device)  # (B, E)
+        emb = embed_grids(self.encoder, occ, scale, self.batch, self.device)  # (B, E)
         for (row, _), vec in zip(self.waiting, emb, strict=True):
             self.cache.put(self.keys[row], vec)
             self.vectors[row] = vec
@@ -372,8 +389,6 @@ def validate_index(
     row must come first, or tie with the first within ``tie_tolerance`` (two CADs whose
     grids and scales are identical embed identically). Raises IndexValidationError.
     """
-    from model.encoder import embed_numpy
-
     progress = progress or _noop
     index = result.index
     if expected_count is not None and index.size != expected_count:
@@ -390,7 +405,7 @@ def validate_index(
         grids.append(vox)
     occ = np.stack([g.occupancy for g in grids])
     scale = np.stack([g.scale for g in grids]).astype(np.float32)
-    emb = embed_numpy(embedding_encoder(encoder, device), occ, scale, device=device)  # (P, E)
+    emb = embed_grids(embedding_encoder(encoder, device), occ, scale, probes, device)  # (P, E)
     scores, found = index.search(emb, 1)
     own = np.einsum("pe,pe->p", emb / np.linalg.norm(emb, axis=1, keepdims=True), index.embeddings[rows])
     for p, row in enumerate(rows):

@@ -17,7 +17,7 @@ def register(subparsers) -> None:
     p.add_argument("--checkpoint", type=Path, required=True, help="encoder checkpoint folder")
     p.add_argument("--out", type=Path, required=True, help="index store folder (versions + CURRENT)")
     p.add_argument("--index-type", choices=("auto", "flat", "hnsw", "ivf"), default="auto",
-                   help="auto (default): flat up to 100,000 CADs, HNSW above (docs/benchmarks/scale.md)")
+                   help="auto (default): flat up to 25,000 CADs, HNSW above (docs/benchmarks/scale.md)")
     p.add_argument("--cache-dir", type=Path, default=None,
                    help="voxel/embedding caches (default $CADRET_CACHE_DIR or ~/.cache/cadret)")
     p.add_argument("--batch", type=int, default=64, help="objects per encoder call")
@@ -76,7 +76,7 @@ def _build(args: argparse.Namespace) -> int:
         from index.ray_build import fill_caches_with_ray
 
         filled = fill_caches_with_ray(args.cads, args.checkpoint, cache_dir, address=args.address,
-                                      num_cpus=args.ray_cpus, embed_batch=args.batch, device=device)
+                                      num_cpus=args.ray_cpus, batch=args.batch, device=device)
         print(f"ray: {filled.voxelized} voxelised, {filled.embedded} embedded on the cluster "
               f"in {filled.seconds:.1f} s")
     stored, result = load_or_build(

@@ -37,7 +37,7 @@ INDEX_CHOICES: tuple[str, ...] = ("auto", *INDEX_TYPES)
 
 # "auto" keeps exact search up to this many CADs: one exact query stays <= 2 ms there
 # (bench/bench_ann.py --flat-sweep; docs/benchmarks/scale.md), then HNSW, the measured winner
-AUTO_FLAT_MAX = 100_000
+AUTO_FLAT_MAX = 25_000
 HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 80
 # efSearch of a query for k results: recall@100 >= 0.95 at 1M (bench/bench_ann.py)

@@ -88,7 +88,8 @@ def _serve(args: argparse.Namespace) -> int:
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():
         os.environ[f"CADRET_{key.upper()}"] = str(value)
-    os.environ["CADRET_SERVE_SESSION"] = uuid.uuid4().hex
+    # replicas on several hosts sharing one index store name one session themselves (docs/DEPLOY.md)
+    os.environ["CADRET_SERVE_SESSION"] = settings.serve_session or uuid.uuid4().hex
     metrics_dir = tempfile.mkdtemp(prefix="cadret-metrics-")
     os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir  # before any worker imports prometheus_client
     from service.supervisor import Supervisor

@@ -101,3 +101,31 @@ def test_cli_index_build(tmp_path, cads, ckpt, capsys):
     assert IndexStore(out).load().manifest.index_type == "hnsw"
     assert main(args) == 0
     assert "already up to date" in capsys.readouterr().out
+
+
+def test_voxelising_on_two_processes_builds_the_same_index(tmp_path, cads, ckpt):
+    from index.build import load_or_build
+
+    one, r1 = load_or_build(cads, ckpt, tmp_path / "one", workers=1)
+    two, r2 = load_or_build(cads, ckpt, tmp_path / "two", workers=2)
+    assert r1.voxelized == r2.voxelized == 24
+    for name in ("embeddings.npy", "grids.npy", "idmap.json", "index.faiss"):
+        assert (one.path / name).read_bytes() == (two.path / name).read_bytes(), name
+
+
+def test_device_resolution_and_auto_index_type(tmp_path, cads, ckpt):
+    import torch
+
+    from index.build import load_or_build, resolve_device
+
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="device"):
+        resolve_device("tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="cuda"):
+            resolve_device("cuda")
+    stored, _ = load_or_build(cads, ckpt, tmp_path / "c", index_type="auto", device="auto", workers=1)
+    assert stored.manifest.index_type == "flat"  # 24 CADs: exact search
+    again, result = load_or_build(cads, ckpt, tmp_path / "c", index_type="auto", workers=1)
+    assert result is None and again.manifest.version == stored.manifest.version  # auto matches flat

@@ -114,3 +114,34 @@ def test_faiss_bytes_roundtrip():
     assert np.array_equal(idx.search(emb[:5], 3)[1], again.search(emb[:5], 3)[1])
     with pytest.raises(ValueError, match="FAISS"):
         CadIndex.faiss_from_bytes(b"garbage" * 10)
+
+
+def test_auto_index_type_by_size():
+    from index.faiss_index import AUTO_FLAT_MAX, resolve_index_type
+
+    assert resolve_index_type("auto", 3049) == "flat"
+    assert resolve_index_type("auto", AUTO_FLAT_MAX) == "flat"
+    assert resolve_index_type("auto", AUTO_FLAT_MAX + 1) == "hnsw"
+    assert resolve_index_type("ivf", 10) == "ivf"
+    with pytest.raises(ValueError, match="index_type"):
+        resolve_index_type("lsh", 10)
+
+
+def test_unit_rows_are_kept_not_copied_and_others_normalised():
+    emb = _data(50)  # unit rows
+    idx = CadIndex(emb, _records(50))
+    assert np.shares_memory(idx.embeddings, emb)
+    scaled = CadIndex(3.0 * emb, _records(50))
+    np.testing.assert_allclose(scaled.embeddings, emb, atol=1e-6)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        CadIndex(np.where(np.arange(16) == 3, np.inf, emb), _records(50))
+
+
+def test_cuda_device_without_a_faiss_gpu_searches_on_the_cpu():
+    from index.faiss_index import faiss_gpus
+
+    emb = _data(40)
+    cpu, asked = CadIndex(emb, _records(40)), CadIndex(emb, _records(40), device="cuda")
+    if faiss_gpus() == 0:
+        assert asked._gpu is None
+    np.testing.assert_array_equal(cpu.search(emb[:3], 5)[1], asked.search(emb[:3], 5)[1])

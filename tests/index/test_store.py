@@ -91,3 +91,24 @@ def test_versions_pruned_and_current_swapped(tmp_path):
     assert store.load().manifest.checkpoint_trained is True
     manifest = json.loads((kept.path / "manifest.json").read_text())
     assert manifest["files"]["index.faiss"]["sha256"]
+
+
+def test_loaded_arrays_are_mapped_from_the_version_files(tmp_path):
+    """Embeddings, grids and the FAISS vectors are memory-mapped from the store (shared by the
+    processes serving one version), not read into private memory."""
+    from pathlib import Path
+
+    maps = Path("/proc/self/maps")
+    if not maps.is_file():
+        pytest.skip("no /proc/self/maps (not Linux)")
+    store = IndexStore(tmp_path)
+    idx = _index(n=64)
+    saved = _save(store, idx)
+    loaded = store.load()
+    folder = saved.path
+    mapped = {line.split()[-1] for line in maps.read_text().splitlines() if str(folder) in line}
+    assert {str(folder / n) for n in ("embeddings.npy", "grids.npy", "index.faiss")} <= mapped
+    assert not loaded.index.grids.flags.writeable and not loaded.index.embeddings.flags.writeable
+    q = idx.embeddings[:5]
+    assert np.array_equal(loaded.index.search(q, 4)[1], idx.search(q, 4)[1])
+    np.testing.assert_array_equal(loaded.index.grids, idx.grids)
