@@ -56,5 +56,53 @@ services:
     cpus: ${CADRET_CPUS:-2}
     mem_limit: ${CADRET_MEMORY:-4g}
 
+  # Replicas behind a reverse proxy (docs/DEPLOY.md, "Replicas"):
+  #   docker compose --profile replicas up -d --scale cadret-replica=3   # then: curl localhost:8080/health/ready
+  # Each replica is the service above without its published port; all mount one volume, name one
+  # session and follow its index store's CURRENT, so a rebuild sent to any replica reaches all.
+  cadret-replica:
+    extends:
+      service: cadret
+    profiles: ["replicas"]
+    ports: !reset []
+    environment:
+      CADRET_PROCESSES: ${CADRET_REPLICA_PROCESSES:-1}
+      CADRET_SERVE_SESSION: ${CADRET_SERVE_SESSION:-cadret-replicas}
+  proxy:
+    # Caddy: re-resolves the replicas' DNS name as they scale, routes only to those whose
+    # /health/ready answers 200, and retries a request on another replica
+    image: ${CADRET_PROXY_IMAGE:-caddy:2.8-alpine}
+    profiles: ["replicas"]
+    restart: unless-stopped
+    ports:
+      - "${CADRET_PROXY_PUBLISH:-8080}:8080"
+    configs:
+      - source: caddyfile
+        target: /etc/caddy/Caddyfile
+    depends_on:
+      cadret-replica:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD-SHELL", "wget -qO- http://127.0.0.1:8080/health/ready > /dev/null"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+
+configs:
+  caddyfile:
+    content: |
+      :8080 {
+        reverse_proxy {
+          dynamic a cadret-replica 8000 {
+            refresh 5s
+          }
+          lb_policy least_conn
+          lb_try_duration 5s
+          health_uri /health/ready
+          health_interval 5s
+          health_timeout 4s
+        }
+      }
+
 volumes:
   cadret-data:

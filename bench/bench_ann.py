@@ -124,6 +124,7 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1, help="FAISS threads while searching")
     parser.add_argument("--build-threads", type=int, default=2, help="FAISS threads while building")
     parser.add_argument("--only", nargs="+", default=["flat", "hnsw32", "hnsw16", "ivf", "ivfpq"])
+    parser.add_argument("--nlist", type=int, default=None, help="IVF lists (default 4 sqrt(N))")
     parser.add_argument("--flat-sweep", action="store_true", help="exact search p50 at growing N")
     parser.add_argument("--json", type=Path, default=None, help="also write every row here")
     args = parser.parse_args()
@@ -149,46 +150,43 @@ def main() -> int:
         faiss.omp_set_num_threads(args.threads)
         return index, seconds
 
-    if "flat" in args.only:
-        index, s = built(lambda: exact)
-        rows += measure("flat", index, xq, truth, s)
-    for m in (32, 16):
-        if f"hnsw{m}" not in args.only:
-            continue
+    nlist = args.nlist or int(4 * np.sqrt(args.n))
 
-        def make_hnsw(m=m):
-            index = faiss.IndexHNSWFlat(dim, m, faiss.METRIC_INNER_PRODUCT)
-            index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION
-            index.add(xb)
-            return index
+    def make_hnsw(m: int):
+        index = faiss.IndexHNSWFlat(dim, m, faiss.METRIC_INNER_PRODUCT)
+        index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION
+        index.add(xb)
+        return index
 
-        index, s = built(make_hnsw)
-        rows += measure(f"hnsw M{m}", index, xq, truth, s,
-                        lambda ix, v: setattr(ix.hnsw, "efSearch", v), (100, 128, 192, 256, 384, 512))
-        del index
-    nlist = int(4 * np.sqrt(args.n))
-    for kind in ("ivf", "ivfpq"):
-        if kind not in args.only:
-            continue
+    def make_ivf(kind: str):
+        quantizer = faiss.IndexFlatIP(dim)
+        if kind == "ivf":
+            index = faiss.IndexIVFFlat(quantizer, dim, nlist, faiss.METRIC_INNER_PRODUCT)
+        else:
+            index = faiss.IndexIVFPQ(quantizer, dim, nlist, 32, 8, faiss.METRIC_INNER_PRODUCT)
+        index.cp.seed = 0
+        train = xb[np.random.default_rng(0).choice(len(xb), min(len(xb), 64 * nlist), replace=False)]
+        index.train(train)
+        index.add(xb)
+        index.own_fields = True
+        quantizer.this.disown()
+        return index
 
-        def make_ivf(kind=kind):
-            quantizer = faiss.IndexFlatIP(dim)
-            if kind == "ivf":
-                index = faiss.IndexIVFFlat(quantizer, dim, nlist, faiss.METRIC_INNER_PRODUCT)
-            else:
-                index = faiss.IndexIVFPQ(quantizer, dim, nlist, 32, 8, faiss.METRIC_INNER_PRODUCT)
-            index.cp.seed = 0
-            train = xb[np.random.default_rng(0).choice(len(xb), min(len(xb), 64 * nlist), replace=False)]
-            index.train(train)
-            index.add(xb)
-            index.own_fields = True
-            quantizer.this.disown()
-            return index
-
-        index, s = built(make_ivf)
-        rows += measure(f"{kind} nlist {nlist}", index, xq, truth, s,
-                        lambda ix, v: setattr(ix, "nprobe", v), (8, 16, 32, 64, 128))
-        del index
+    for name in args.only:  # in the order given
+        if name == "flat":
+            index, s = built(lambda: exact)
+            rows += measure("flat", index, xq, truth, s)
+        elif name in ("hnsw16", "hnsw32"):
+            m = int(name[4:])
+            index, s = built(lambda m=m: make_hnsw(m))
+            rows += measure(f"hnsw M{m}", index, xq, truth, s,
+                            lambda ix, v: setattr(ix.hnsw, "efSearch", v), (100, 128, 192, 256, 384, 512))
+            del index
+        elif name in ("ivf", "ivfpq"):
+            index, s = built(lambda name=name: make_ivf(name))
+            rows += measure(f"{name} nlist {nlist}", index, xq, truth, s,
+                            lambda ix, v: setattr(ix, "nprobe", v), (8, 16, 32, 64, 128))
+            del index
 
     if args.flat_sweep:
         faiss.omp_set_num_threads(args.threads)
