@@ -30,7 +30,8 @@ services:
       CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-0}
       CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-1}
       CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
-      CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}
+      CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-auto}
+      CADRET_DEVICE: ${CADRET_DEVICE:-cpu}
       CADRET_LOG_LEVEL: ${CADRET_LOG_LEVEL:-info}
       # passed through only when set in the shell or in .env (unset = the service default):
       #   CADRET_ADMIN_TOKEN   unset: admin endpoints disabled

@@ -15,8 +15,9 @@ workers), peak RSS of the largest process, and the index version's size on disk.
 ``/health/ready``: cold (no index store in ``DIR/cache``: built from the warm caches) then
 ``--starts`` warm starts (the store loaded). Then it starts `cadret serve --processes 1` and
 ``--processes 2`` and reads every server process's ``/proc/<pid>/smaps_rollup``: the target is
-the PSS of the two processes together at most 1.5x the RSS of one (the index's embeddings,
-grids and FAISS vectors are memory-mapped from the store and shared).
+the memory of the two processes together at most 1.5x the RSS of one (the index's embeddings,
+grids and FAISS vectors are memory-mapped from the store and shared), counted as their PSS
+and as their private pages plus their shared pages once.
 """
 
 from __future__ import annotations
@@ -92,11 +93,8 @@ def _rollup(pid: int) -> dict[str, int]:
     return out
 
 
-def _server_pids(proc: subprocess.Popen, processes: int) -> list[int]:
-    if processes == 1:
-        return [proc.pid]
-    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
-    return [int(c) for c in children]
+def _private(rollup: dict[str, int]) -> int:
+    return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
 
 
 def serve(args) -> list[dict]:
@@ -128,27 +126,34 @@ def serve(args) -> list[dict]:
         proc = _serve(args, processes, port, log)
         try:
             wait_ready(proc, port, "cadret serve", timeout=600)
+            # the server processes are those that answer (not the supervisor, nor
+            # multiprocessing's resource tracker); a new connection each time: the kernel picks
+            pids: set[int] = set()
             with httpx.Client(timeout=5, limits=httpx.Limits(max_keepalive_connections=0)) as http:
-                deadline = time.time() + 120
-                pids: list[int] = []
-                while time.time() < deadline:  # every server process ready
-                    pids = _server_pids(proc, processes)
-                    seen = {http.get(f"http://127.0.0.1:{port}/health/ready").json()["pid"] for _ in range(20)}
-                    if len(pids) == processes and seen >= set(pids):
-                        break
-                    time.sleep(0.5)
-            roll = [_rollup(p) for p in pids]
+                deadline = time.time() + 300
+                while len(pids) < processes and time.time() < deadline:
+                    r = http.get(f"http://127.0.0.1:{port}/health/ready")
+                    if r.status_code == 200:
+                        pids.add(int(r.json()["pid"]))
+                    else:
+                        time.sleep(0.2)
+            roll = [_rollup(p) for p in sorted(pids)]
             memory[processes] = roll
             row = {"stage": "memory", "processes": processes, "rss_mb": [round(r["Rss"] / 1024) for r in roll],
                    "pss_mb": [round(r["Pss"] / 1024) for r in roll],
-                   "shared_file_mb": [round(r.get("Shared_Clean", 0) / 1024) for r in roll]}
+                   "private_mb": [round(_private(r) / 1024) for r in roll],
+                   "shared_mb": [round((r["Rss"] - _private(r)) / 1024) for r in roll]}
             rows.append(row)
             print(json.dumps(row), flush=True)
         finally:
             stop_server(proc)
     one = memory[1][0]["Rss"]
-    two = sum(r["Pss"] for r in memory[2])
-    rows.append({"stage": "memory ratio", "two_pss_over_one_rss": round(two / one, 2)})
+    # PSS also splits pages with unrelated processes that map the same libraries; the second
+    # figure counts the two servers' private pages each and their shared pages once
+    two_pss = sum(r["Pss"] for r in memory[2])
+    two_own = sum(_private(r) for r in memory[2]) + max(r["Rss"] - _private(r) for r in memory[2])
+    rows.append({"stage": "memory ratio", "two_pss_over_one_rss": round(two_pss / one, 2),
+                 "two_private_plus_shared_once_over_one_rss": round(two_own / one, 2)})
     print(json.dumps(rows[-1]), flush=True)
     log.close()
     return rows
