@@ -92,7 +92,8 @@ def main() -> int:
         wait_ready(proc, port, f"server (see {log})")
         base = f"http://127.0.0.1:{port}"
         with httpx.Client(base_url=base, timeout=120) as http:
-            db = Path(http.get("/index", params={}).json()["catalog"]["root"])
+            # /index names the catalog root to admins only: the default database's folder otherwise
+            db = args.cads or args.cache / "default-db-3049-seed0"
             for name, body in bodies(db).items():
                 payloads = {label: json.dumps({**body, **opts}).encode()
                             for label, opts in (("defaults", DEFAULTS), ("heading 1, rerank 0", LEARNED_ONLY))}
