@@ -4,6 +4,7 @@
     nice .venv/bin/python bench/bench_scale.py build --cads DB --work DIR [--types flat hnsw]
     nice .venv/bin/python bench/bench_scale.py serve --cads DB --work DIR [--starts 3]
     nice .venv/bin/python bench/bench_pipeline.py --cads DB --cache DIR/cache   # /retrieve p50/p99
+    nice .venv/bin/python bench/bench_scale.py rerank --work DIR   # re-ranking, cold/warm page cache
 
 ``build`` runs `cadret index build` as a child process, once per index type, into
 ``DIR/cache`` (voxel and embedding caches) and ``DIR/store-<type>``: the first is the cold
@@ -103,8 +104,9 @@ def serve(args) -> list[dict]:
     rows = []
     log = open(args.work / "serve.log", "w")
     starts = []
-    shutil.rmtree(args.work / "cache" / "index", ignore_errors=True)  # the first start is cold
-    for i in range(args.starts + 1):
+    if not args.warm_only:
+        shutil.rmtree(args.work / "cache" / "index", ignore_errors=True)  # the first start is cold
+    for i in range(args.starts + (0 if args.warm_only else 1)):
         port = free_port()
         t0 = time.perf_counter()
         proc = _serve(args, 1, port, log)
@@ -113,11 +115,12 @@ def serve(args) -> list[dict]:
             starts.append(time.perf_counter() - t0)
         finally:
             stop_server(proc)
-        row = {"stage": "start", "kind": "cold" if i == 0 else "warm", "seconds": round(starts[-1], 2),
+        row = {"stage": "start", "kind": "cold" if i == 0 and not args.warm_only else "warm", "seconds": round(starts[-1], 2),
                "load": os.getloadavg()[0]}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    rows.append({"stage": "warm start median", "seconds": round(statistics.median(starts[1:]), 2)})
+    warm = starts if args.warm_only else starts[1:]
+    rows.append({"stage": "warm start median", "seconds": round(statistics.median(warm), 2)})
     print(json.dumps(rows[-1]), flush=True)
 
     memory = {}
@@ -159,18 +162,69 @@ def serve(args) -> list[dict]:
     return rows
 
 
+def rerank(args) -> list[dict]:
+    """Re-ranking (4 headings, N = RERANK) with the CAD grids' pages warm, then evicted before
+    every query: the grids are read from the memory-mapped ``grids.npy`` (madvise DONTNEED drops
+    this process's mapping of them, posix_fadvise DONTNEED the page cache's copy)."""
+    import mmap
+
+    import numpy as np
+
+    from index.rerank import RERANK, Ranking, rank_candidates
+    from index.store import IndexStore
+
+    stored = IndexStore(args.work / "cache" / "index").load()
+    index = stored.index
+    base = index.grids
+    while base is not None and not isinstance(getattr(base, "_mmap", None), mmap.mmap):
+        base = base.base
+    grids_file = stored.path / "grids.npy"
+
+    def evict() -> None:
+        base._mmap.madvise(mmap.MADV_DONTNEED)
+        fd = os.open(grids_file, os.O_RDONLY)
+        try:
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
+
+    rng = np.random.default_rng(1)
+    rows = []
+    for kind in ("warm", "cold"):
+        times = []
+        for _ in range(args.queries):
+            q = rng.choice(index.size, size=4, replace=False)
+            occ = np.unpackbits(np.asarray(index.grids[q]), axis=1).reshape(4, 32, 32, 32).astype(bool)
+            emb = np.asarray(index.embeddings[q])
+            _, cand = index.search(emb, RERANK)
+            if kind == "cold":
+                evict()
+            t = time.perf_counter()
+            rank_candidates(index, occ, index.scales[q].astype(np.float32), emb, cand, Ranking(5, RERANK))
+            times.append((time.perf_counter() - t) * 1e3)
+        row = {"stage": "rerank", "page_cache": kind, "candidates": RERANK, "p50_ms": round(statistics.median(times), 2),
+               "p99_ms": round(float(np.percentile(times, 99)), 2), "queries": args.queries}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("build", "serve"))
-    ap.add_argument("--cads", type=Path, required=True)
+    ap.add_argument("what", choices=("build", "serve", "rerank"))
+    ap.add_argument("--cads", type=Path, default=None, help="CAD database (build, serve)")
     ap.add_argument("--work", type=Path, required=True, help="caches, stores and logs")
     ap.add_argument("--types", nargs="+", default=["flat", "hnsw"], help="index types to build, in order")
     ap.add_argument("--workers", type=int, default=None, help="voxelising processes (default: every core)")
     ap.add_argument("--starts", type=int, default=3, help="warm starts")
+    ap.add_argument("--warm-only", action="store_true", help="serve: keep the store, no cold start")
+    ap.add_argument("--queries", type=int, default=100, help="re-ranked objects per page-cache state")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    if args.what != "rerank" and args.cads is None:
+        ap.error(f"{args.what} needs --cads")
     args.work.mkdir(parents=True, exist_ok=True)
-    rows = build(args) if args.what == "build" else serve(args)
+    rows = {"build": build, "serve": serve, "rerank": rerank}[args.what](args)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -52,8 +52,9 @@ def main() -> int:
                "fill_s": round(fill.seconds, 1), "voxelized": fill.voxelized, "load": os.getloadavg()[0]}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    if len(rows) == 2:
-        print(json.dumps({"speedup": round(rows[0]["fill_s"] / rows[1]["fill_s"], 2)}))
+    by_cpus = {r["cpus"]: r["fill_s"] for r in rows}
+    if 1 in by_cpus and 2 in by_cpus:
+        print(json.dumps({"speedup_1_to_2": round(by_cpus[1] / by_cpus[2], 2)}))
     return 0
 
 
