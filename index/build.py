@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import stat
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -120,6 +121,43 @@ class CatalogSnapshot:
     refused: list[dict] = field(default_factory=list)  # [{"path", "error"}]: meshes that leave the root
 
 
+class _InsideRoot:
+    """``(path) -> bool``: whether a path under a root resolves inside it. Resolves only where a
+    component below the root is a symbolic link (one ``lstat`` per component, folders memoised),
+    instead of a full ``realpath`` per file: a 51,300-model catalog is checked at every start."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = str(root)
+        self.real_root = os.path.realpath(root)
+        self._plain: set[str] = set()  # folders below the root that are no links
+
+    def __call__(self, path: Path | str) -> bool:
+        text = str(path)
+        prefix = self.root.rstrip(os.sep) + os.sep
+        if not text.startswith(prefix):
+            return self._resolved(text)
+        parts = text[len(prefix):].split(os.sep)
+        current = prefix.rstrip(os.sep)
+        for i, part in enumerate(parts):
+            if part in ("", ".", ".."):
+                return self._resolved(text)
+            current = current + os.sep + part
+            if current in self._plain:
+                continue
+            try:
+                is_link = stat.S_ISLNK(os.lstat(current).st_mode)
+            except OSError:
+                return self._resolved(text)
+            if is_link:
+                return self._resolved(text)
+            if i < len(parts) - 1:
+                self._plain.add(current)
+        return True
+
+    def _resolved(self, text: str) -> bool:
+        return os.path.commonpath([self.real_root, os.path.realpath(text)]) == self.real_root
+
+
 def scan_catalog(root: Path | str, hasher: FileHasher | None = None, spec=None) -> CatalogSnapshot:
     """Returns the catalog of ``root`` with content hashes (ValueError when it holds no CAD)."""
     from geometry import GridSpec
@@ -131,10 +169,10 @@ def scan_catalog(root: Path | str, hasher: FileHasher | None = None, spec=None) 
         raise ValueError(f"`cad_root` {str(root)!r} is not a folder")
     hasher = hasher or FileHasher()
     entries, refused = [], []
-    real_root = os.path.realpath(root)
+    inside = _InsideRoot(root)
     for e in read_catalog(root):
         # a link out of the catalog (a mesh, or a whole models/ folder) would be served to anyone
-        if os.path.commonpath([real_root, os.path.realpath(e.mesh_path)]) != real_root:
+        if not inside(e.mesh_path):
             refused.append({"path": _relative(e.mesh_path, root), "error": "links outside the CAD folder"})
         else:
             entries.append(e)
