@@ -30,7 +30,8 @@ services:
       CADRET_ENCODER_WORKERS: ${CADRET_ENCODER_WORKERS:-0}
       CADRET_TORCH_THREADS: ${CADRET_TORCH_THREADS:-1}
       CADRET_FAISS_THREADS: ${CADRET_FAISS_THREADS:-1}
-      CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-flat}
+      CADRET_INDEX_TYPE: ${CADRET_INDEX_TYPE:-auto}
+      CADRET_DEVICE: ${CADRET_DEVICE:-cpu}
       CADRET_LOG_LEVEL: ${CADRET_LOG_LEVEL:-info}
       # passed through only when set in the shell or in .env (unset = the service default):
       #   CADRET_ADMIN_TOKEN   unset: admin endpoints disabled (or the secret below)
@@ -68,6 +69,54 @@ services:
     stop_grace_period: 45s
     cpus: ${CADRET_CPUS:-2}
     mem_limit: ${CADRET_MEMORY:-4g}
+
+  # Replicas behind a reverse proxy (docs/DEPLOY.md, "Replicas"):
+  #   docker compose --profile replicas up -d --scale cadret-replica=3   # then: curl localhost:8080/health/ready
+  # Each replica is the service above without its published port; all mount one volume, name one
+  # session and follow its index store's CURRENT, so a rebuild sent to any replica reaches all.
+  cadret-replica:
+    extends:
+      service: cadret
+    profiles: ["replicas"]
+    ports: !reset []
+    environment:
+      CADRET_PROCESSES: ${CADRET_REPLICA_PROCESSES:-1}
+      CADRET_SERVE_SESSION: ${CADRET_SERVE_SESSION:-cadret-replicas}
+  proxy:
+    # Caddy: re-resolves the replicas' DNS name as they scale, routes only to those whose
+    # /health/ready answers 200, and retries a request on another replica
+    image: ${CADRET_PROXY_IMAGE:-caddy:2.8-alpine}
+    profiles: ["replicas"]
+    restart: unless-stopped
+    ports:
+      - "${CADRET_PROXY_PUBLISH:-8080}:8080"
+    configs:
+      - source: caddyfile
+        target: /etc/caddy/Caddyfile
+    depends_on:
+      cadret-replica:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD-SHELL", "wget -qO- http://127.0.0.1:8080/health/ready > /dev/null"]
+      interval: 30s
+      timeout: 5s
+      retries: 3
+
+configs:
+  caddyfile:
+    content: |
+      :8080 {
+        reverse_proxy {
+          dynamic a cadret-replica 8000 {
+            refresh 5s
+          }
+          lb_policy least_conn
+          lb_try_duration 5s
+          health_uri /health/ready
+          health_interval 5s
+          health_timeout 4s
+        }
+      }
 
 volumes:
   cadret-data:

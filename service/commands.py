@@ -16,7 +16,7 @@ def register(subparsers) -> None:
     p.add_argument("--cads", type=Path, default=None, help="CAD folder (CADRET_CAD_ROOT)")
     p.add_argument("--checkpoint", type=Path, default=None, help="checkpoint (CADRET_CHECKPOINT)")
     p.add_argument("--cache-dir", type=Path, default=None, help="cache folder (CADRET_CACHE_DIR)")
-    p.add_argument("--index-type", choices=("flat", "hnsw", "ivf"), default=None)
+    p.add_argument("--index-type", choices=("auto", "flat", "hnsw", "ivf"), default=None)
     p.add_argument("--processes", type=int, default=None,
                    help="server processes (CADRET_PROCESSES, default one per core, at most 4)")
     p.set_defaults(func=_serve)
@@ -91,7 +91,8 @@ def _serve(args: argparse.Namespace) -> int:
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():
         os.environ[f"CADRET_{key.upper()}"] = str(value)
-    os.environ["CADRET_SERVE_SESSION"] = uuid.uuid4().hex
+    # replicas on several hosts sharing one index store name one session themselves (docs/DEPLOY.md)
+    os.environ["CADRET_SERVE_SESSION"] = settings.serve_session or uuid.uuid4().hex
     metrics_dir = tempfile.mkdtemp(prefix="cadret-metrics-")
     os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir  # before any worker imports prometheus_client
     from service.supervisor import Supervisor

@@ -479,7 +479,7 @@ class RebuildRequest(_Strict):
 
     cad_root: str | None = Field(None, description="new CAD folder, under CADRET_ALLOWED_ROOTS")
     checkpoint: str | None = Field(None, description="new checkpoint folder, under CADRET_ALLOWED_ROOTS")
-    index_type: Literal["flat", "hnsw", "ivf"] | None = None
+    index_type: Literal["auto", "flat", "hnsw", "ivf"] | None = None
 
 
 _EX_VERSION = {"version": "20261221T124012345678Z-1a2b3c4d", "live": True, "pinned": False, "served": True, "count": 3049,

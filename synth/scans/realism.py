@@ -473,8 +473,8 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
     import tempfile
     from functools import partial
 
+    from cadret.pool import worker_pool
     from readers.shapenet import read_catalog
-    from synth.pool import worker_pool
     from synth.scans.domain_classifier import domain_auc
     from synth.scans.presets import CATEGORY_SYNSETS, PRESETS
     from synth.scans.scene import SYNSET_NAMES, SceneJob

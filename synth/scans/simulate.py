@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from cadret.digest import sha256_file
+from cadret.pool import worker_pool
 from readers.crops import ScanCrops, write_crops
 from readers.ground_truth import GroundTruthEntry, write_ground_truth
 from readers.scan2cad import write_annotations
 from readers.scans_manifest import write_manifest
 from readers.splits import Splits, splits_path, write_splits
-from synth.pool import worker_pool
 from synth.scans.annotate import SCALE_TAU, TOP_K, rank_ground_truth, similarity_matrix
 from synth.scans.output import staged_folder
 from synth.scans.presets import (

@@ -1,0 +1,234 @@
+"""ShapeNet size end to end: `cadret index build` and `cadret serve` on a 51,300-model database.
+
+    cadret synth cads --out DB --count 51300 --seed 0                    # once, ~4 min quiet
+    nice .venv/bin/python bench/bench_scale.py build --cads DB --work DIR [--types flat hnsw]
+    nice .venv/bin/python bench/bench_scale.py serve --cads DB --work DIR [--starts 3]
+    nice .venv/bin/python bench/bench_pipeline.py --cads DB --cache DIR/cache   # /retrieve p50/p99
+    nice .venv/bin/python bench/bench_scale.py rerank --work DIR   # re-ranking, cold/warm page cache
+
+``build`` runs `cadret index build` as a child process, once per index type, into
+``DIR/cache`` (voxel and embedding caches) and ``DIR/store-<type>``: the first is the cold
+build (empty caches: every mesh voxelised on all cores, every CAD embedded), the next ones read
+the caches and only build FAISS. For each: wall and CPU seconds (the build and its voxelising
+workers), peak RSS of the largest process, and the index version's size on disk.
+
+``serve`` times `cadret serve` (one process) from start to the first 200 of
+``/health/ready``: cold (no index store in ``DIR/cache``: built from the warm caches) then
+``--starts`` warm starts (the store loaded). Then it starts `cadret serve --processes 1` and
+``--processes 2`` and reads every server process's ``/proc/<pid>/smaps_rollup``: the target is
+the memory of the two processes together at most 1.5x the RSS of one (the index's embeddings,
+grids and FAISS vectors are memory-mapped from the store and shared), counted as their PSS
+and as their private pages plus their shared pages once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bench.serving import free_port, stop_server, wait_ready  # noqa: E402
+
+CHECKPOINT = REPO / "checkpoints" / "default"
+
+
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _du(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def build(args) -> list[dict]:
+    rows = []
+    cache = args.work / "cache"
+    for index_type in args.types:
+        store = args.work / f"store-{index_type}"
+        shutil.rmtree(store, ignore_errors=True)
+        cmd = [sys.executable, "-m", "cadret", "index", "build", "--cads", str(args.cads),
+               "--checkpoint", str(CHECKPOINT), "--out", str(store), "--cache-dir", str(cache),
+               "--index-type", index_type]
+        if args.workers:
+            cmd += ["--workers", str(args.workers)]
+        cold = not (cache / "voxels").is_dir()
+        cpu0, t0 = _children_cpu(), time.perf_counter()
+        out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
+        wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
+        version = store / "versions" / (store / "CURRENT").read_text().strip()
+        row = {"stage": "build", "index_type": index_type, "caches": "cold" if cold else "warm",
+               "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
+               "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024),
+               "index_mb": round(_du(version) / 2**20, 1), "load": os.getloadavg()[0],
+               "output": out.stdout.strip().splitlines()[-1]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def _serve(args, processes: int, port: int, log):
+    env = dict(os.environ, CADRET_CAD_ROOT=str(args.cads), CADRET_CHECKPOINT=str(CHECKPOINT),
+               CADRET_CACHE_DIR=str(args.work / "cache"), CADRET_PROCESSES=str(processes))
+    env.pop("CADRET_INDEX_DIR", None)
+    return subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)], cwd=REPO, env=env,
+                            stdout=log, stderr=subprocess.STDOUT)
+
+
+def _rollup(pid: int) -> dict[str, int]:
+    """Returns the kB fields of /proc/<pid>/smaps_rollup (Rss, Pss, ...)."""
+    out = {}
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
+        key, value = line.split(":", 1)
+        out[key.strip()] = int(value.split()[0])
+    return out
+
+
+def _private(rollup: dict[str, int]) -> int:
+    return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
+
+
+def serve(args) -> list[dict]:
+    import httpx
+
+    rows = []
+    log = open(args.work / "serve.log", "w")
+    starts = []
+    if not args.warm_only:
+        shutil.rmtree(args.work / "cache" / "index", ignore_errors=True)  # the first start is cold
+    for i in range(args.starts + (0 if args.warm_only else 1)):
+        port = free_port()
+        t0 = time.perf_counter()
+        proc = _serve(args, 1, port, log)
+        try:
+            wait_ready(proc, port, "cadret serve", timeout=3600)
+            starts.append(time.perf_counter() - t0)
+        finally:
+            stop_server(proc)
+        row = {"stage": "start", "kind": "cold" if i == 0 and not args.warm_only else "warm", "seconds": round(starts[-1], 2),
+               "load": os.getloadavg()[0]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    warm = starts if args.warm_only else starts[1:]
+    rows.append({"stage": "warm start median", "seconds": round(statistics.median(warm), 2)})
+    print(json.dumps(rows[-1]), flush=True)
+
+    memory = {}
+    for processes in (1, 2):
+        port = free_port()
+        proc = _serve(args, processes, port, log)
+        try:
+            wait_ready(proc, port, "cadret serve", timeout=600)
+            # the server processes are those that answer (not the supervisor, nor
+            # multiprocessing's resource tracker); a new connection each time: the kernel picks
+            pids: set[int] = set()
+            with httpx.Client(timeout=5, limits=httpx.Limits(max_keepalive_connections=0)) as http:
+                deadline = time.time() + 300
+                while len(pids) < processes and time.time() < deadline:
+                    r = http.get(f"http://127.0.0.1:{port}/health/ready")
+                    if r.status_code == 200:
+                        pids.add(int(r.json()["pid"]))
+                    else:
+                        time.sleep(0.2)
+            roll = [_rollup(p) for p in sorted(pids)]
+            memory[processes] = roll
+            row = {"stage": "memory", "processes": processes, "rss_mb": [round(r["Rss"] / 1024) for r in roll],
+                   "pss_mb": [round(r["Pss"] / 1024) for r in roll],
+                   "private_mb": [round(_private(r) / 1024) for r in roll],
+                   "shared_mb": [round((r["Rss"] - _private(r)) / 1024) for r in roll]}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        finally:
+            stop_server(proc)
+    one = memory[1][0]["Rss"]
+    # PSS also splits pages with unrelated processes that map the same libraries; the second
+    # figure counts the two servers' private pages each and their shared pages once
+    two_pss = sum(r["Pss"] for r in memory[2])
+    two_own = sum(_private(r) for r in memory[2]) + max(r["Rss"] - _private(r) for r in memory[2])
+    rows.append({"stage": "memory ratio", "two_pss_over_one_rss": round(two_pss / one, 2),
+                 "two_private_plus_shared_once_over_one_rss": round(two_own / one, 2)})
+    print(json.dumps(rows[-1]), flush=True)
+    log.close()
+    return rows
+
+
+def rerank(args) -> list[dict]:
+    """Re-ranking (4 headings, N = RERANK) with the CAD grids' pages warm, then evicted before
+    every query: the grids are read from the memory-mapped ``grids.npy`` (madvise DONTNEED drops
+    this process's mapping of them, posix_fadvise DONTNEED the page cache's copy)."""
+    import mmap
+
+    import numpy as np
+
+    from index.rerank import RERANK, Ranking, rank_candidates
+    from index.store import IndexStore
+
+    stored = IndexStore(args.work / "cache" / "index").load()
+    index = stored.index
+    base = index.grids
+    while base is not None and not isinstance(getattr(base, "_mmap", None), mmap.mmap):
+        base = base.base
+    grids_file = stored.path / "grids.npy"
+
+    def evict() -> None:
+        base._mmap.madvise(mmap.MADV_DONTNEED)
+        fd = os.open(grids_file, os.O_RDONLY)
+        try:
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
+
+    rng = np.random.default_rng(1)
+    rows = []
+    for kind in ("warm", "cold"):
+        times = []
+        for _ in range(args.queries):
+            q = rng.choice(index.size, size=4, replace=False)
+            occ = np.unpackbits(np.asarray(index.grids[q]), axis=1).reshape(4, 32, 32, 32).astype(bool)
+            emb = np.asarray(index.embeddings[q])
+            _, cand = index.search(emb, RERANK)
+            if kind == "cold":
+                evict()
+            t = time.perf_counter()
+            rank_candidates(index, occ, index.scales[q].astype(np.float32), emb, cand, Ranking(5, RERANK))
+            times.append((time.perf_counter() - t) * 1e3)
+        row = {"stage": "rerank", "page_cache": kind, "candidates": RERANK, "p50_ms": round(statistics.median(times), 2),
+               "p99_ms": round(float(np.percentile(times, 99)), 2), "queries": args.queries}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=("build", "serve", "rerank"))
+    ap.add_argument("--cads", type=Path, default=None, help="CAD database (build, serve)")
+    ap.add_argument("--work", type=Path, required=True, help="caches, stores and logs")
+    ap.add_argument("--types", nargs="+", default=["flat", "hnsw"], help="index types to build, in order")
+    ap.add_argument("--workers", type=int, default=None, help="voxelising processes (default: every core)")
+    ap.add_argument("--starts", type=int, default=3, help="warm starts")
+    ap.add_argument("--warm-only", action="store_true", help="serve: keep the store, no cold start")
+    ap.add_argument("--queries", type=int, default=100, help="re-ranked objects per page-cache state")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+    if args.what != "rerank" and args.cads is None:
+        ap.error(f"{args.what} needs --cads")
+    args.work.mkdir(parents=True, exist_ok=True)
+    rows = {"build": build, "serve": serve, "rerank": rerank}[args.what](args)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
