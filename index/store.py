@@ -239,6 +239,36 @@ class IndexStore:
         for tmp in self.versions_dir.glob(".tmp-*"):
             shutil.rmtree(tmp, ignore_errors=True)
 
+    def clean(self, orphans: bool = True) -> list[str]:
+        """Deletes what killed writers left behind, under the writer lock; returns the names.
+
+        Always the ``.tmp-*`` folders (a save holds the lock while its folder exists, so none
+        under the lock is in use). With ``orphans`` also the versions that never became
+        current: written after `CURRENT` last moved (a rebuild killed between its save and
+        moving `CURRENT`); pass False while a rebuild may be between the two. Then the old
+        versions beyond ``keep``. A store without a `CURRENT` keeps its versions."""
+        removed: list[str] = []
+        if not self.versions_dir.is_dir():
+            return removed
+        with self._locked():
+            for tmp in sorted(self.versions_dir.glob(".tmp-*")):
+                shutil.rmtree(tmp, ignore_errors=True)
+                removed.append(tmp.name)
+            current = self.current_version()
+            if current is None or not (self.versions_dir / current).is_dir():
+                return removed
+            if orphans:
+                moved = self.current_file.stat().st_mtime_ns
+                for version in self.list_versions():
+                    # a version that was ever current was written before CURRENT last moved
+                    if version != current and (self.versions_dir / version).stat().st_mtime_ns > moved:
+                        shutil.rmtree(self.versions_dir / version, ignore_errors=True)
+                        removed.append(version)
+            before = set(self.list_versions())
+            self._prune(current)
+            removed += sorted(before - set(self.list_versions()))
+        return removed
+
     # ------------------------------------------------------------------- read
     def load(
         self,

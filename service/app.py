@@ -71,6 +71,21 @@ class StartupState:
         return f"startup: {self.stage}"
 
 
+def clean_store(settings: Settings, jobs: RebuildManager) -> list[str]:
+    """Removes what killed processes left in the index store (``IndexStore.clean``); versions
+    that never became current only while no rebuild job runs, holding the jobs' lock so that
+    none starts meanwhile (a sibling's job may be between its save and moving CURRENT)."""
+    from index.store import IndexStore
+
+    lock = jobs.files.try_lock()
+    try:
+        removed = IndexStore(settings.index_dir).clean(orphans=lock is not None)
+    finally:
+        if lock is not None:
+            lock.close()
+    if removed:
+        log.info("index store: removed %d leftovers of killed writers: %s", len(removed), ", ".join(removed))
+    return removed
 
 
 def _startup(app: FastAPI) -> None:
@@ -89,6 +104,7 @@ def _startup(app: FastAPI) -> None:
             state.stage = "waiting for another process's startup build"
 
         with startup_lock(settings, on_wait=waiting):
+            clean_store(settings, app.state.jobs)
             adopted = session_owns_current(settings)
             serving = None
             if adopted is not None:

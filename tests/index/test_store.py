@@ -1,6 +1,8 @@
 """IndexStore: versioned atomic persistence, checksums, mismatch and corruption detection."""
 
 import json
+import shutil
+import time
 
 import numpy as np
 import pytest
@@ -91,3 +93,50 @@ def test_versions_pruned_and_current_swapped(tmp_path):
     assert store.load().manifest.checkpoint_trained is True
     manifest = json.loads((kept.path / "manifest.json").read_text())
     assert manifest["files"]["index.faiss"]["sha256"]
+
+
+def _pause():
+    time.sleep(0.02)  # file times tick in a few ms: keep each write after the previous one
+
+
+def test_clean_removes_temp_folders_and_versions_that_never_became_current(tmp_path):
+    store = IndexStore(tmp_path, keep=3)
+    old = _save(store, _index(seed=0)).manifest.version
+    _pause()
+    live = _save(store, _index(seed=1)).manifest.version
+    _pause()
+    orphan = store.save(_index(seed=2), checkpoint_hash="ck", checkpoint_trained=False, catalog_hash="cat",
+                        catalog_root="/x", resolution=32, padding=2, make_current=False).manifest.version
+    (store.versions_dir / ".tmp-20990101T000000000000Z-dead").mkdir()
+    (store.versions_dir / ".tmp-20990101T000000000000Z-dead" / "index.faiss").write_bytes(b"partial")
+    assert store.list_versions() == [old, live, orphan]
+
+    assert store.clean(orphans=False) == [".tmp-20990101T000000000000Z-dead"]
+    assert store.list_versions() == [old, live, orphan]  # a running rebuild's version is kept
+    assert store.clean() == [orphan]
+    assert store.list_versions() == [old, live] and store.current_version() == live
+    assert store.load().manifest.version == live
+    assert store.clean() == []
+
+
+def test_clean_keeps_a_version_that_was_current_before_a_rollback(tmp_path):
+    store = IndexStore(tmp_path, keep=3)
+    first = _save(store, _index(seed=0)).manifest.version
+    _pause()
+    second = _save(store, _index(seed=1)).manifest.version
+    _pause()
+    store.set_current(first)  # the newer version was live once: not an orphan
+    assert store.clean() == []
+    assert store.list_versions() == [first, second]
+
+
+def test_clean_prunes_beyond_keep_and_leaves_a_store_without_current_alone(tmp_path):
+    store = IndexStore(tmp_path, keep=1)
+    unnamed = store.save(_index(seed=0), checkpoint_hash="ck", checkpoint_trained=False, catalog_hash="cat",
+                         catalog_root="/x", resolution=32, padding=2, make_current=False).manifest.version
+    assert store.clean() == [] and store.list_versions() == [unnamed]  # nothing to tell orphans by
+    store.set_current(unnamed)
+    copy = "20000101T000000000000Z-copy"  # an old version (its times copied) left beyond keep
+    shutil.copytree(store.versions_dir / unnamed, store.versions_dir / copy)
+    assert store.clean() == [copy] and store.list_versions() == [unnamed]
+    assert IndexStore(tmp_path / "empty").clean() == []
