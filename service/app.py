@@ -21,6 +21,7 @@ from fastapi import FastAPI
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
+from service.deadlines import BodyDeadlineMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
 from service.errors import register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
@@ -154,10 +155,13 @@ def _startup(app: FastAPI) -> None:
 
 class ServiceApp(FastAPI):
     """The FastAPI app with the service's own outer ASGI layers: metrics (outermost, so they
-    see every response, 413s included) and the body limit, in front of FastAPI's own stack."""
+    see every response, 408s and 413s included), the body deadline and the body limit, in
+    front of FastAPI's own stack."""
 
     def build_middleware_stack(self):
-        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=self.state.settings.max_body_bytes)
+        settings = self.state.settings
+        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes)
+        stack = BodyDeadlineMiddleware(stack, seconds=settings.body_timeout_s)
         return MetricsMiddleware(stack, metrics=self.state.metrics)
 
     def openapi(self) -> dict:
@@ -235,6 +239,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     app.state.holder = IndexHolder()
     app.state.startup = StartupState()
     app.state.freeze_gc = bool(freeze_gc)
+    app.state.draining = False  # set by the server on SIGTERM (service/supervisor.py)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
     register_error_handlers(app)
     for router in ROUTERS:

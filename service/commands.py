@@ -76,14 +76,10 @@ def _serve(args: argparse.Namespace) -> int:
     }
     settings = Settings(**overrides)
     logging.basicConfig(level=settings.log_level.upper(), format=LOG_FORMAT)
-    level = settings.log_level.lower()
     if settings.processes == 1:
-        import uvicorn
+        from service.supervisor import serve
 
-        from service.app import create_app
-
-        uvicorn.run(create_app(settings, freeze_gc=True), host=settings.host, port=settings.port, log_level=level, workers=1,
-                    access_log=settings.access_log)
+        serve(settings)
         return 0
     # the worker processes read their settings from the environment: pass the flags on
     for key, value in overrides.items():
@@ -91,11 +87,12 @@ def _serve(args: argparse.Namespace) -> int:
     os.environ["CADRET_SERVE_SESSION"] = uuid.uuid4().hex
     metrics_dir = tempfile.mkdtemp(prefix="cadret-metrics-")
     os.environ["PROMETHEUS_MULTIPROC_DIR"] = metrics_dir  # before any worker imports prometheus_client
-    from service.supervisor import Supervisor
+    from service.supervisor import Supervisor, stop_seconds
 
     try:
-        return Supervisor(settings.processes, settings.host, settings.port, level,
-                          access_log=settings.access_log).run()
+        # a process past its shutdown bound is killed: the bound, and a little for the exit
+        return Supervisor(settings.processes, settings.host, settings.port,
+                          stop_timeout=stop_seconds(settings) + 2.0).run()
     finally:
         shutil.rmtree(metrics_dir, ignore_errors=True)
 

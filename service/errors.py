@@ -85,6 +85,13 @@ class LimitExceededError(ServiceError):
     code = "limit_exceeded"
 
 
+class RequestTimeoutError(ServiceError):
+    """The request body did not arrive within its deadline (service/deadlines.py)."""
+
+    status = 408
+    code = "body_timeout"
+
+
 class NotFoundError(ServiceError):
     status = 404
     code = "not_found"

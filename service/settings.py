@@ -91,6 +91,27 @@ class Settings(BaseSettings):
         "MAX_BATCH objects are queued (0: go at once; under load batches fill while workers run)",
     )
     max_body_bytes: int = Field(32 * 1024 * 1024, ge=1024)
+    header_timeout_s: float = Field(
+        10.0, gt=0.0, le=600.0,
+        description="a connection whose request headers are not complete this long after it "
+        "opened or after its previous response is closed (slow or silent clients)",
+    )
+    body_timeout_s: float = Field(
+        30.0, gt=0.0, le=3600.0,
+        description="a request whose body has not fully arrived this long after its headers "
+        "gets a 408 and its connection is closed",
+    )
+    drain_s: float = Field(
+        1.0, ge=0.0, le=60.0,
+        description="on SIGTERM each server process keeps accepting this long, /health/ready "
+        "answering 503 and every response closing its connection, so that connections already "
+        "queued are served and balancers move away, before it stops listening",
+    )
+    shutdown_grace_s: float = Field(
+        10.0, gt=0.0, le=300.0,
+        description="after it stops listening, a process waits at most this long for its "
+        "requests in flight, then cancels those left (a stalled upload) and exits",
+    )
     max_objects: int = Field(64, ge=1, le=4096)
     max_points: int = Field(1_000_000, ge=1)
     # fewer points than this inside a query box is a 422: too little to recognise anything

@@ -78,23 +78,69 @@ def _signal_started(server, started) -> None:  # pragma: no cover - child proces
         started.set()
 
 
-def server_config(log_level: str, access_log: bool):
-    """Returns the uvicorn configuration of a server process (the app built from CADRET_*)."""
+def server_config(app, settings, **options):
+    """Returns the uvicorn configuration of a server process serving ``app`` under
+    ``settings``: its header deadline (service/deadlines.py) and its bounded shutdown
+    (``drain_s``, then ``shutdown_grace_s``)."""
     import uvicorn
 
-    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log)
+    from service.deadlines import deadline_protocol
+
+    return uvicorn.Config(
+        app, host=settings.host, port=settings.port,
+        log_level=settings.log_level.lower(), access_log=settings.access_log,
+        http=deadline_protocol(settings.header_timeout_s),
+        timeout_lame_duck=settings.drain_s, timeout_graceful_shutdown=settings.shutdown_grace_s,
+        **options,
+    )
 
 
-def _serve_one(host: str, port: int, log_level: str, access_log: bool, parent: int, started) -> None:  # pragma: no cover - child
+# the app's own shutdown after its requests: the index follower's join and the encoder workers
+APP_SHUTDOWN_S = 6.0
+
+
+def stop_seconds(settings) -> float:
+    """Returns the longest a server process takes to exit after SIGTERM: the drain, the grace
+    for requests in flight and the app's shutdown; compose's ``stop_grace_period`` is longer."""
+    return settings.drain_s + settings.shutdown_grace_s + APP_SHUTDOWN_S
+
+
+def draining_server(app, config):
+    """Returns a uvicorn server that, on SIGTERM, marks ``app`` as draining (/health/ready
+    answers 503) and stops as ``config`` says: it keeps accepting for the drain, each response
+    closing its connection (what is queued is served), stops listening, waits for the requests
+    in flight up to the grace, cancels those left, and exits."""
+    import uvicorn
+
+    class DrainingServer(uvicorn.Server):
+        async def shutdown(self, sockets=None) -> None:
+            app.state.draining = True
+            await super().shutdown(sockets)
+
+    return DrainingServer(config)
+
+
+def serve(settings) -> None:
+    """Runs `cadret serve` with one process until SIGTERM / SIGINT."""
+    from service.app import create_app
+
+    app = create_app(settings, freeze_gc=True)
+    draining_server(app, server_config(app, settings)).run()
+
+
+def _serve_one(host: str, port: int, parent: int, started) -> None:  # pragma: no cover - child
     """One server process: its own socket, the app built from the CADRET_* environment."""
-    import uvicorn
+    from service.app import create_app
+    from service.settings import Settings
 
     # its own process group: a terminal's Ctrl+C reaches only the supervisor, which then
     # stops each process once (a second signal would make uvicorn drop open connections)
     os.setpgid(0, 0)
     threading.Thread(target=_follow_parent, args=(parent,), daemon=True).start()
     sock = reuseport_socket(host, port)
-    server = uvicorn.Server(server_config(log_level, access_log))
+    settings = Settings()
+    app = create_app(settings, freeze_gc=True)
+    server = draining_server(app, server_config(app, settings))
     threading.Thread(target=_signal_started, args=(server, started), daemon=True).start()
     server.run(sockets=[sock])
 
@@ -112,12 +158,12 @@ class Supervisor:
     """Starts ``processes`` server processes, restarts those that die, stops them on
     SIGTERM / SIGINT (each finishes its requests: uvicorn's graceful shutdown)."""
 
-    def __init__(self, processes: int, host: str, port: int, log_level: str = "info",
-                 max_restarts: int = 5, stop_timeout: float = 30.0, access_log: bool = False) -> None:
+    def __init__(self, processes: int, host: str, port: int, max_restarts: int = 5,
+                 stop_timeout: float = 30.0) -> None:
         if processes < 1:
             raise ValueError(f"`processes` must be >= 1, got {processes}")
         self.processes = processes
-        self.host, self.port, self.log_level, self.access_log = host, port, log_level, access_log
+        self.host, self.port = host, port
         self.max_restarts = max_restarts
         self._restarts: list[float] = []  # times of recent restarts
         self.stop_timeout = stop_timeout
@@ -128,7 +174,7 @@ class Supervisor:
     def _start_one(self):
         started = self._ctx.Event()  # set by the process once its server accepts connections
         proc = self._ctx.Process(target=_serve_one, name="cadret-server", daemon=False,
-                                 args=(self.host, self.port, self.log_level, self.access_log, os.getpid(), started))
+                                 args=(self.host, self.port, os.getpid(), started))
         proc.start()
         return proc, started
 

@@ -8,11 +8,14 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, Header, Request
+from pydantic import BaseModel, ValidationError
 
 from service.errors import (
     AdminDisabledError,
     ForbiddenPathError,
     InvalidInputError,
+    InvalidRequestError,
+    MalformedJsonError,
     NotReadyError,
     UnauthorizedError,
 )
@@ -43,6 +46,39 @@ async def get_serving(request: Request) -> ServingIndex:
     async: FastAPI runs a plain `def` dependency in its thread pool, a thread hop per request
     for an attribute read."""
     return current_serving(request.app)
+
+
+def parse_body(raw: bytes, model: type[BaseModel]) -> BaseModel:
+    """Returns ``model`` validated from a raw JSON body (whatever its content-type): the routes
+    that read their bodies themselves (after authentication, or off the event loop).
+
+    pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
+    module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
+    what it cannot parse is a MalformedJsonError naming the character.
+
+    Raises:
+        MalformedJsonError: not JSON. InvalidRequestError: not a ``model`` (names the field).
+    """
+    import json
+
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        if not any(e.get("type") == "json_invalid" for e in errors):
+            raise InvalidRequestError(errors) from None
+    try:
+        data = json.loads(raw)
+    except UnicodeDecodeError:
+        raise MalformedJsonError(None, "not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise MalformedJsonError(exc.pos, exc.msg) from None
+    except RecursionError:
+        raise MalformedJsonError(None, "nested too deeply") from None
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise InvalidRequestError(exc.errors(include_url=False)) from None
 
 
 def is_admin(settings: Settings, authorization: str | None) -> bool:

@@ -20,10 +20,12 @@ async def live() -> dict:
 @router.get(
     "/health/ready",
     summary="ready once an index is loaded (503 before)",
-    responses={503: {"description": "no index yet (starting, building, or startup failed)"}},
+    responses={503: {"description": "no index yet (starting, building, or startup failed), or stopping"}},
 )
 async def ready(request: Request) -> JSONResponse:
     current = request.app.state.holder.current
+    if request.app.state.draining:  # stopping: balancers should send elsewhere
+        return error_json(503, "draining", "the process is stopping (SIGTERM): it finishes its requests")
     if current is None:
         return error_json(503, "not_ready", request.app.state.startup.describe())
     return JSONResponse(

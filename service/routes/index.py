@@ -9,7 +9,14 @@ from fastapi import APIRouter, Header, Request
 from fastapi.responses import JSONResponse
 
 from service.errors import NotReadyError
-from service.routes.deps import AdminDep, ServingDep, SettingsDep, allowed_path, is_admin
+from service.routes.deps import (
+    AdminDep,
+    ServingDep,
+    SettingsDep,
+    allowed_path,
+    is_admin,
+    parse_body,
+)
 from service.schemas import ErrorResponse, IndexInfo, JobInfo, RebuildRequest
 
 router = APIRouter(tags=["index"])
@@ -65,10 +72,16 @@ async def index_info(serving: ServingDep, settings: SettingsDep,
     dependencies=[AdminDep],
     summary="start a background rebuild (admin)",
     responses={**_ADMIN_ERRORS, 409: {"model": ErrorResponse, "description": "a rebuild job is running"},
+               422: {"model": ErrorResponse, "description": "malformed JSON or an unusable field (names it)"},
                503: {"model": ErrorResponse, "description": "the service is still starting"}},
+    openapi_extra={"requestBody": {"required": False, "content": {
+        "application/json": {"schema": RebuildRequest.model_json_schema()}}}},
 )
-async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest | None = None) -> JSONResponse:
-    body = body or RebuildRequest()
+async def rebuild(request: Request, settings: SettingsDep) -> JSONResponse:
+    """Starts a rebuild job; the body (optional) is a RebuildRequest, read here after the
+    token is checked, so a client without it learns nothing from the body's errors."""
+    raw = await request.body()
+    body = parse_body(raw, RebuildRequest) if raw.strip() else RebuildRequest()
     startup = request.app.state.startup
     if not startup.finished.is_set():
         # the startup build would swap its own index in after this job's: refuse, do not lose it

@@ -9,19 +9,13 @@ from __future__ import annotations
 
 import asyncio
 import gc
-import json
 import logging
 
 from fastapi import APIRouter, Request, Response
-from pydantic import ValidationError
 from pydantic_core import to_json
 
 from service import query
-from service.errors import (
-    InvalidRequestError,
-    MalformedJsonError,
-)
-from service.routes.deps import current_serving
+from service.routes.deps import current_serving, parse_body
 from service.schemas import ErrorResponse, RetrieveRequest, RetrieveResponse
 from service.settings import Settings
 
@@ -42,9 +36,7 @@ def parse_request(raw: bytes) -> RetrieveRequest:
     point, none of them in a cycle, and the collector would otherwise run hundreds of times
     during it (docs/benchmarks/service.md). The pause is process-wide, for the parse only.
 
-    pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
-    module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
-    what it cannot parse is a MalformedJsonError naming the character.
+    The parse is ``parse_body``'s (service/routes/deps.py).
 
     Raises:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
@@ -59,24 +51,7 @@ def parse_request(raw: bytes) -> RetrieveRequest:
 
 
 def _parse(raw: bytes) -> RetrieveRequest:
-    try:
-        return RetrieveRequest.model_validate_json(raw)
-    except ValidationError as exc:
-        errors = exc.errors(include_url=False)
-        if not any(e.get("type") == "json_invalid" for e in errors):
-            raise InvalidRequestError(errors) from None
-    try:
-        data = json.loads(raw)
-    except UnicodeDecodeError:
-        raise MalformedJsonError(None, "not UTF-8 text") from None
-    except json.JSONDecodeError as exc:
-        raise MalformedJsonError(exc.pos, exc.msg) from None
-    except RecursionError:
-        raise MalformedJsonError(None, "nested too deeply") from None
-    try:
-        return RetrieveRequest.model_validate(data)
-    except ValidationError as exc:
-        raise InvalidRequestError(exc.errors(include_url=False)) from None
+    return parse_body(raw, RetrieveRequest)
 
 
 async def answer(app, raw: bytes) -> bytes:

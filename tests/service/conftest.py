@@ -108,6 +108,56 @@ def client(make_client):
     return make_client()
 
 
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def serve_app(make_settings):
+    """Returns a factory of real uvicorn servers, each in a thread, configured as `cadret
+    serve` configures its processes (service.supervisor: read deadlines, drain and grace);
+    ``serve_app(**settings)`` waits until /health/ready answers and returns the server, its
+    base URL in ``server.base``. Every server is stopped at the end of the test."""
+    import threading
+    import time
+
+    import httpx
+
+    from service.app import create_app
+    from service.supervisor import draining_server, server_config
+
+    running = []
+
+    def serve(**overrides):
+        port = free_port()
+        settings = make_settings(port=port, log_level="warning", **overrides)
+        app = create_app(settings)
+        server = draining_server(app, server_config(app, settings))
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        running.append((server, thread))
+        server.base, server.app = f"http://127.0.0.1:{port}", app
+        deadline = time.time() + 60
+        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+            while time.time() < deadline:
+                try:
+                    if http.get(server.base + "/health/ready").status_code == 200:
+                        return server
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.05)
+        raise AssertionError("uvicorn did not become ready")
+
+    yield serve
+    for server, thread in running:
+        server.should_exit = True
+        thread.join(30)
+
+
 # ---------------------------------------------------------------- request helpers
 def cad_voxels(cad_db: Path, cad_id: str):
     """Returns the CadVoxels of one database CAD, voxelised as the index voxelises it."""

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import httpx
 import pytest
-import uvicorn
 
 TOKEN = "s3cret-token"
 
@@ -69,36 +67,9 @@ def test_failed_rebuild_keeps_old_index(make_client, cad_db_b, tmp_path):
     assert client.get("/health/ready").status_code == 200
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
-def live_server(make_settings, cad_db_b):
-    from service.app import create_app
-
-    port = _free_port()
-    settings = make_settings(admin_token=TOKEN, allowed_roots=[cad_db_b.parent], port=port)
-    server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 60
-    with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
-        while time.time() < deadline:
-            try:
-                if http.get(base + "/health/ready").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.05)
-        else:
-            raise AssertionError("uvicorn did not become ready")
-    yield base
-    server.should_exit = True
-    thread.join(10)
+def live_server(serve_app, cad_db_b):
+    return serve_app(admin_token=TOKEN, allowed_roots=[cad_db_b.parent]).base
 
 
 @pytest.mark.slow

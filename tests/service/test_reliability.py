@@ -3,9 +3,13 @@ service cleans at startup, its read deadlines and its bounded, draining shutdown
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import socket
 import time
+
+import httpx
 
 
 def test_startup_removes_what_killed_writers_left_in_the_store(make_client, make_settings):
@@ -23,3 +27,105 @@ def test_startup_removes_what_killed_writers_left_in_the_store(make_client, make
     assert client.get("/index").json()["version"] == live
     assert store.list_versions() == [live]
     assert not list(store.versions_dir.glob(".tmp-*"))
+
+
+# ------------------------------------------------------------------ read deadlines (F5)
+def _connect(base: str) -> socket.socket:
+    host, port = base.removeprefix("http://").split(":")
+    sock = socket.create_connection((host, int(port)), timeout=10)
+    return sock
+
+
+def _read_until_closed(sock: socket.socket, limit: float) -> tuple[bytes, float]:
+    """Returns what the server sent before closing, and after how many seconds it closed."""
+    start = time.monotonic()
+    sock.settimeout(limit)
+    data = b""
+    try:
+        while chunk := sock.recv(65536):
+            data += chunk
+    except TimeoutError:
+        raise AssertionError(f"still open after {limit} s (got {data[:200]!r})") from None
+    except ConnectionResetError:
+        pass
+    return data, time.monotonic() - start
+
+
+def _request_head(length: int) -> bytes:
+    return (f"POST /retrieve HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {length}\r\n\r\n").encode()
+
+
+def test_silent_and_partial_header_connections_are_closed_at_the_header_deadline(serve_app):
+    server = serve_app(header_timeout_s=0.5, body_timeout_s=5.0)
+    silent, partial = _connect(server.base), _connect(server.base)
+    partial.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\nX-Slow: ")
+    with httpx.Client(base_url=server.base, timeout=5) as http:
+        assert http.get("/health/live").status_code == 200  # the others are served meanwhile
+    for sock in (silent, partial):
+        data, seconds = _read_until_closed(sock, 5.0)
+        assert data == b"" and seconds < 2.0
+        sock.close()
+
+
+def test_a_keep_alive_connection_that_stalls_its_next_headers_is_closed(serve_app):
+    server = serve_app(header_timeout_s=0.5, body_timeout_s=5.0)
+    sock = _connect(server.base)
+    sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\n")
+    first = sock.recv(65536)
+    assert first.startswith(b"HTTP/1.1 200")
+    for _ in range(3):  # each response restarts the deadline: requests 0.3 s apart go on ...
+        time.sleep(0.3)
+        sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\n")
+        assert sock.recv(65536).startswith(b"HTTP/1.1 200")
+    sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\nGET /health/live HTTP/1.1\r\nHost")
+    data, seconds = _read_until_closed(sock, 5.0)  # ... a stalled one is not
+    assert data.startswith(b"HTTP/1.1 200") and data.count(b"HTTP/1.1") == 1 and seconds < 2.0
+    sock.close()
+
+
+def test_a_partial_body_gets_a_408_at_the_body_deadline(serve_app):
+    server = serve_app(header_timeout_s=5.0, body_timeout_s=0.5)
+    sock = _connect(server.base)
+    sock.sendall(_request_head(1000) + b'{"objects": [')
+    data, seconds = _read_until_closed(sock, 5.0)
+    head, _, body = data.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 408") and b"connection: close" in head.lower()
+    error = json.loads(body)["error"]
+    assert error["status"] == 408 and error["code"] == "body_timeout" and "CADRET_BODY_TIMEOUT_S" in error["message"]
+    assert 0.4 < seconds < 2.0
+    sock.close()
+
+
+def test_a_body_sent_in_pieces_within_the_deadline_is_answered(serve_app):
+    server = serve_app(header_timeout_s=5.0, body_timeout_s=2.0)
+    body = json.dumps({"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "scale": [1, 1, 1]}], "top_k": 2}).encode()
+    sock = _connect(server.base)
+    sock.sendall(_request_head(len(body)) + body[:10])
+    time.sleep(0.3)
+    sock.sendall(body[10:])
+    sock.settimeout(10)
+    reply = sock.recv(65536)
+    assert reply.startswith(b"HTTP/1.1 200"), reply[:300]
+    sock.close()
+
+
+# ------------------------------------------------------------------ admin bodies (F11)
+TOKEN = "rel-token"
+
+
+def test_admin_bodies_are_read_after_the_token_and_non_utf8_is_malformed_json(make_client):
+    client = make_client(admin_token=TOKEN)
+    for raw in (b"\xff\xfe{", b"{not json", b'{"cad_root": 5}'):
+        for headers in ({}, {"Authorization": "Bearer wrong"}):
+            r = client.post("/index/rebuild", content=raw, headers={"content-type": "application/json", **headers})
+            assert r.status_code == 401, (raw, headers, r.text)  # no hint from the body without the token
+            assert r.json()["error"]["code"] == "unauthorized"
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    r = client.post("/index/rebuild", content=b"\xff\xfe{", headers=auth)
+    assert r.status_code == 422 and r.json()["error"]["code"] == "malformed_json"
+    assert r.json()["error"]["field"] == "body" and "UTF-8" in r.json()["error"]["message"]
+    r = client.post("/index/rebuild", content=b'{"cad_root": 5}', headers=auth)
+    assert r.status_code == 422 and r.json()["error"]["field"] == "cad_root"
+    r = client.post("/index/rebuild", content=b'{"index_type": "flat", "extra": 1}', headers=auth)
+    assert r.status_code == 422 and r.json()["error"]["field"] == "extra"

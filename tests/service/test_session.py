@@ -262,10 +262,11 @@ def test_cadret_serve_with_two_processes(cad_db, cad_db_b, checkpoint_dir, cache
 
 
 def test_server_processes_log_access_only_when_asked():
+    from service.settings import Settings
     from service.supervisor import server_config
 
-    assert server_config("info", False).access_log is False
-    assert server_config("info", True).access_log is True
+    assert server_config("app", Settings(access_log=False)).access_log is False
+    assert server_config("app", Settings(access_log=True)).access_log is True
 
 
 def test_serve_refuses_a_port_in_use(tmp_path):
