@@ -21,7 +21,7 @@ from fastapi import FastAPI
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
-from service.deadlines import BodyDeadlineMiddleware
+from service.deadlines import DeadlineMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
 from service.errors import register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
@@ -161,7 +161,7 @@ class ServiceApp(FastAPI):
     def build_middleware_stack(self):
         settings = self.state.settings
         stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes)
-        stack = BodyDeadlineMiddleware(stack, seconds=settings.body_timeout_s)
+        stack = DeadlineMiddleware(stack, seconds=settings.body_timeout_s)
         return MetricsMiddleware(stack, metrics=self.state.metrics)
 
     def openapi(self) -> dict:

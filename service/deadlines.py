@@ -7,10 +7,14 @@ of its headers, or part of its body, is otherwise held open for ever. Two deadli
   protocol (the ``http`` class its ``Config`` takes) with a timer armed when a connection opens
   and after each response; a connection that has not started its next request's ASGI cycle
   when it fires (silent, or headers incomplete) is closed. No answer is sent: the request
-  never started.
-- **bodies** (``CADRET_BODY_TIMEOUT_S``): ``BodyDeadlineMiddleware`` bounds the time from the
+  never started. The same class keeps a connection open through the server's shutdown until
+  its first request is answered: uvicorn would close it unread, losing a request sent in time.
+- **bodies** (``CADRET_BODY_TIMEOUT_S``): ``DeadlineMiddleware`` bounds the time from the
   start of a request to its last body byte. Past it the request gets a 408 ``body_timeout``
   in the service's error shape with ``Connection: close``, whatever the route was doing.
+- **the shutdown grace** (``CADRET_SHUTDOWN_GRACE_S``, service/supervisor.py): a request still
+  running when it ends is cancelled by uvicorn; ``DeadlineMiddleware`` answers it a 503
+  ``shutting_down`` (retry elsewhere) instead of uvicorn's plain-text 500.
 """
 
 from __future__ import annotations
@@ -18,11 +22,12 @@ from __future__ import annotations
 import asyncio
 import time
 
-from service.errors import RequestTimeoutError, service_error_response
+from service.errors import RequestTimeoutError, ShuttingDownError, service_error_response
 
 
-class BodyDeadlineMiddleware:
-    """Pure ASGI middleware answering 408 to a request whose body is not in within ``seconds``."""
+class DeadlineMiddleware:
+    """Pure ASGI middleware answering 408 to a request whose body is not in within ``seconds``,
+    and 503 to one cancelled by the server's shutdown grace."""
 
     def __init__(self, app, seconds: float) -> None:
         self.app = app
@@ -75,6 +80,13 @@ class BodyDeadlineMiddleware:
 
         try:
             await self.app(scope, timed_receive, guarded_send)
+        except asyncio.CancelledError:
+            if not started:  # the shutdown grace is over: say so, then let the task end
+                started = True
+                await service_error_response(ShuttingDownError(
+                    "the server process stopped before answering (CADRET_SHUTDOWN_GRACE_S); retry"))(
+                    scope, receive, send)
+            raise
         except Exception:
             if not timed_out:
                 raise
@@ -119,6 +131,14 @@ def deadline_protocol(header_timeout_s: float):
             if self._header_timer is not None:
                 self._header_timer.cancel()
             super().connection_lost(exc)
+
+        def shutdown(self) -> None:
+            if self.cycle is None:
+                # accepted before the listener closed, its first request not parsed yet (the
+                # bytes may be waiting): answer it and close then; the deadlines bound the wait
+                self.deadline = time.monotonic()
+                return
+            super().shutdown()
 
         def _arm_header_deadline(self) -> None:
             if self._header_timer is not None:

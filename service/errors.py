@@ -92,6 +92,13 @@ class RequestTimeoutError(ServiceError):
     code = "body_timeout"
 
 
+class ShuttingDownError(ServiceError):
+    """The server process stopped (SIGTERM) before it could answer: retry elsewhere."""
+
+    status = 503
+    code = "shutting_down"
+
+
 class NotFoundError(ServiceError):
     status = 404
     code = "not_found"

@@ -108,9 +108,10 @@ class Settings(BaseSettings):
         "queued are served and balancers move away, before it stops listening",
     )
     shutdown_grace_s: float = Field(
-        10.0, gt=0.0, le=300.0,
+        15.0, gt=0.0, le=300.0,
         description="after it stops listening, a process waits at most this long for its "
-        "requests in flight, then cancels those left (a stalled upload) and exits",
+        "requests in flight, then cancels those left (a stalled upload; a 503 shutting_down) and exits; with the drain "
+        "and the app's own shutdown within compose's stop_grace_period (service/supervisor.py)",
     )
     max_objects: int = Field(64, ge=1, le=4096)
     max_points: int = Field(1_000_000, ge=1)

@@ -17,11 +17,14 @@ service/session.py). One that dies before its server started (a broken configura
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import multiprocessing
 import os
 import signal
 import socket
+import struct
+import sys
 import threading
 import time
 
@@ -80,8 +83,8 @@ def _signal_started(server, started) -> None:  # pragma: no cover - child proces
 
 def server_config(app, settings, **options):
     """Returns the uvicorn configuration of a server process serving ``app`` under
-    ``settings``: its header deadline (service/deadlines.py) and its bounded shutdown
-    (``drain_s``, then ``shutdown_grace_s``)."""
+    ``settings``: its header deadline (service/deadlines.py) and the grace of its shutdown
+    (the drain is ``draining_server``'s)."""
     import uvicorn
 
     from service.deadlines import deadline_protocol
@@ -90,7 +93,7 @@ def server_config(app, settings, **options):
         app, host=settings.host, port=settings.port,
         log_level=settings.log_level.lower(), access_log=settings.access_log,
         http=deadline_protocol(settings.header_timeout_s),
-        timeout_lame_duck=settings.drain_s, timeout_graceful_shutdown=settings.shutdown_grace_s,
+        timeout_graceful_shutdown=settings.shutdown_grace_s,
         **options,
     )
 
@@ -101,23 +104,56 @@ APP_SHUTDOWN_S = 6.0
 
 def stop_seconds(settings) -> float:
     """Returns the longest a server process takes to exit after SIGTERM: the drain, the grace
-    for requests in flight and the app's shutdown; compose's ``stop_grace_period`` is longer."""
+    for queued connections and requests in flight, and the app's shutdown; compose's
+    ``stop_grace_period`` is longer."""
     return settings.drain_s + settings.shutdown_grace_s + APP_SHUTDOWN_S
 
 
+def accept_queue(sock) -> int:
+    """Returns the connections waiting in a listening TCP socket's accept queue (Linux
+    ``TCP_INFO``: ``tcpi_unacked`` of a listener, ``ss``'s Recv-Q); 0 where it cannot tell."""
+    try:
+        info = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 104)
+        return struct.unpack_from("I", info, 24)[0]  # after 8 one-byte fields and 4 u32s
+    except (OSError, AttributeError, struct.error):
+        return 0
+
+
 def draining_server(app, config):
-    """Returns a uvicorn server that, on SIGTERM, marks ``app`` as draining (/health/ready
-    answers 503) and stops as ``config`` says: it keeps accepting for the drain, each response
-    closing its connection (what is queued is served), stops listening, waits for the requests
-    in flight up to the grace, cancels those left, and exits."""
+    """Returns a uvicorn server that stops without losing a request sent before SIGTERM.
+
+    On the signal it marks ``app`` as draining (/health/ready answers 503, so balancers move
+    away) and, for ``drain_s``, keeps accepting with every response closing its connection;
+    then it goes on accepting while its listening sockets' accept queues hold connections
+    (closing a listener resets what is queued), up to ``shutdown_grace_s``. Only then does it
+    stop listening and wait for the requests in flight, for what is left of the grace,
+    cancelling those still running after it (a stalled upload)."""
     import uvicorn
+
+    settings = app.state.settings
+    grace = config.timeout_graceful_shutdown
 
     class DrainingServer(uvicorn.Server):
         async def shutdown(self, sockets=None) -> None:
             app.state.draining = True
+            self.server_state.lame_duck = True  # connections made from now on close after one answer
+            for connection in list(self.server_state.connections):
+                connection.retire(within=settings.drain_s / 2)
+            await asyncio.sleep(settings.drain_s)
+            listeners = [sock for server in self.servers for sock in (server.sockets or ())]
+            start = time.monotonic()
+            while any(accept_queue(sock) for sock in listeners) and time.monotonic() - start < grace:
+                await asyncio.sleep(0.01)
+            self.config.timeout_graceful_shutdown = max(0.1, grace - (time.monotonic() - start))
             await super().shutdown(sockets)
 
     return DrainingServer(config)
+
+
+def _exit_after_stop() -> None:
+    # uvicorn raises the signal it stopped for once more after its shutdown: exit 0 then, as
+    # the supervisor does, instead of dying of the default SIGTERM action
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
 
 
 def serve(settings) -> None:
@@ -125,6 +161,7 @@ def serve(settings) -> None:
     from service.app import create_app
 
     app = create_app(settings, freeze_gc=True)
+    _exit_after_stop()
     draining_server(app, server_config(app, settings)).run()
 
 
@@ -142,6 +179,7 @@ def _serve_one(host: str, port: int, parent: int, started) -> None:  # pragma: n
     app = create_app(settings, freeze_gc=True)
     server = draining_server(app, server_config(app, settings))
     threading.Thread(target=_signal_started, args=(server, started), daemon=True).start()
+    _exit_after_stop()
     server.run(sockets=[sock])
 
 

@@ -187,7 +187,8 @@ def helpers():
     from types import SimpleNamespace
 
     return SimpleNamespace(
-        cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points
+        cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points,
+        free_port=free_port,
     )
 
 

@@ -6,10 +6,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import httpx
+import pytest
 
 
 def test_startup_removes_what_killed_writers_left_in_the_store(make_client, make_settings):
@@ -129,3 +134,92 @@ def test_admin_bodies_are_read_after_the_token_and_non_utf8_is_malformed_json(ma
     assert r.status_code == 422 and r.json()["error"]["field"] == "cad_root"
     r = client.post("/index/rebuild", content=b'{"index_type": "flat", "extra": 1}', headers=auth)
     assert r.status_code == 422 and r.json()["error"]["field"] == "extra"
+
+
+# ------------------------------------------------------------------ shutdown (F6, F12)
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _post_bytes(body: dict) -> bytes:
+    raw = json.dumps(body).encode()
+    return (f"POST /retrieve HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\nConnection: close\r\n"
+            f"Content-Length: {len(raw)}\r\n\r\n").encode() + raw
+
+
+def _wait_ready(proc: subprocess.Popen, base: str, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    with httpx.Client(timeout=2) as http:
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                if http.get(base + "/health/ready").status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.05)
+    raise AssertionError(f"cadret serve not ready (exit status {proc.poll()})")
+
+
+def _status(sock: socket.socket) -> int | None:
+    """Reads one answer to its end (the server closes); its status, None when none came whole."""
+    data = b""
+    try:
+        while chunk := sock.recv(65536):
+            data += chunk
+    except OSError:
+        return None
+    head, sep, body = data.partition(b"\r\n\r\n")
+    length = [int(ln.split(b":")[1]) for ln in head.split(b"\r\n") if ln.lower().startswith(b"content-length:")]
+    if not sep or not head.startswith(b"HTTP/1.1 ") or (length and len(body) < length[0]):
+        return None
+    return int(head.split(b" ")[1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("processes", [1, 2])
+def test_sigterm_answers_every_request_sent_and_exits_within_its_bound(
+        processes, cad_db, checkpoint_dir, cache_dir, helpers, db_ids, tmp_path):
+    """F6 / F12: a stalled upload held a 1-process server past SIGTERM, and 2 processes lost
+    7 of 48 requests in flight (the listener closed on queued connections)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from service.settings import Settings
+    from service.supervisor import stop_seconds
+
+    port = helpers.free_port()
+    env = dict(os.environ, CADRET_CAD_ROOT=str(cad_db), CADRET_CHECKPOINT=str(checkpoint_dir),
+               CADRET_CACHE_DIR=str(cache_dir), CADRET_TORCH_THREADS="1", CADRET_LOG_LEVEL="warning",
+               CADRET_DRAIN_S="0.5", CADRET_SHUTDOWN_GRACE_S="8", CADRET_BODY_TIMEOUT_S="60",
+               CADRET_PROCESSES=str(processes))
+    env.pop("PROMETHEUS_MULTIPROC_DIR", None)
+    bound = stop_seconds(Settings(drain_s=0.5, shutdown_grace_s=8.0))
+    log = open(tmp_path / "serve.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)],
+                            cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        _wait_ready(proc, f"http://127.0.0.1:{port}")
+        time.sleep(1.0)  # every process listening, not only the first ready
+        vox = helpers.cad_voxels(cad_db, db_ids[5])
+        request = _post_bytes({"objects": [helpers.packed_object(vox.occupancy, vox.scale)], "top_k": 3})
+        stalled = socket.create_connection(("127.0.0.1", port), timeout=30)
+        stalled.sendall(request[: len(request) - 100])  # never finishes its body
+        socks = [socket.create_connection(("127.0.0.1", port), timeout=60) for _ in range(48)]
+        for sock in socks:
+            sock.sendall(request)
+        with ThreadPoolExecutor(48) as pool:
+            answers = [pool.submit(_status, sock) for sock in socks]
+            sent = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(bound + 10)
+            exit_s = time.monotonic() - sent
+            statuses = [a.result(timeout=30) for a in answers]
+            stalled_status = _status(stalled)
+        for sock in socks + [stalled]:
+            sock.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        log.close()
+    assert statuses == [200] * 48, statuses
+    assert proc.returncode == 0, (tmp_path / "serve.log").read_text()[-2000:]
+    assert stalled_status == 503 and exit_s < bound + 2.0, exit_s  # cancelled at the grace, told so
