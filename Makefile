@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install serve test lint bench clean
+.PHONY: install serve test lint fuzz bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ serve: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# the long run of the probe suite: >= 5,000 schemathesis requests and 5,000 extreme-number bodies
+# against a real server, 0 5xx expected (docs/RELIABILITY.md); `make test` runs a few hundred
+fuzz: $(STAMP)
+	CADRET_FUZZ_EXAMPLES=700 CADRET_FUZZ_NUMBERS=5000 nice $(BIN)/python -m pytest -s -p no:warnings tests/service/test_reliability_fuzz.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
