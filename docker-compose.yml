@@ -52,6 +52,8 @@ services:
       retries: 3
       # the first start generates the database and builds the index before it is ready
       start_period: 15m
+    # longer than a server process's stop after SIGTERM: CADRET_DRAIN_S 1 + CADRET_SHUTDOWN_GRACE_S
+    # 15 + 6 s of app shutdown (the supervisor kills at that + 2 s); docs/RELIABILITY.md
     stop_grace_period: 30s
     cpus: ${CADRET_CPUS:-2}
     mem_limit: ${CADRET_MEMORY:-4g}

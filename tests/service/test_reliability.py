@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import shutil
 import signal
 import socket
@@ -223,3 +224,51 @@ def test_sigterm_answers_every_request_sent_and_exits_within_its_bound(
     assert statuses == [200] * 48, statuses
     assert proc.returncode == 0, (tmp_path / "serve.log").read_text()[-2000:]
     assert stalled_status == 503 and exit_s < bound + 2.0, exit_s  # cancelled at the grace, told so
+
+
+# ------------------------------------------------------------------ batch isolation (F1)
+POISON = [  # bodies that once failed a whole micro-batch or answered 500 (issue #21 F1, F2)
+    {"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "box": {"center": [0, 0, 0], "extents": [1e-300] * 3}}]},
+    {"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "scale": [1e-320, 1e-320, 1e-320]}]},
+    {"objects": [{"voxels": {"indices": [[10**31, 0, 0]]}, "scale": [1, 1, 1]}]},
+    {"objects": [{"points": [[0, 0, 0]] * 30, "box": {"center": [0, 0, 0], "extents": [1e-320] * 3}}]},
+    {"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "scale": [1e200, 1e200, 1e200]}]},
+]
+
+
+@pytest.mark.slow
+def test_hostile_requests_never_fail_their_batch_neighbours(serve_app, cad_db, db_ids, helpers):
+    """50 hostile and 200 valid requests at once (the issue's mix of 1 to 4), micro-batched
+    together: every valid one is answered right (its CAD first), no answer is a 5xx."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    server = serve_app(max_wait_ms=5.0)
+    valid = {}
+    for cad in db_ids[:6]:
+        vox = helpers.cad_voxels(cad_db, cad)
+        valid[cad] = {"objects": [helpers.packed_object(vox.occupancy, vox.scale)], "top_k": 1, "heading_search": 1}
+    work = [(None, POISON[i % len(POISON)]) for i in range(50)]
+    work += [(cad, valid[cad]) for i in range(40) for cad in list(valid)[:5]]
+    random.Random(0).shuffle(work)
+    with httpx.Client(base_url=server.base, timeout=120, limits=httpx.Limits(max_connections=32)) as http:
+        def send(item):
+            cad, body = item
+            return cad, http.post("/retrieve", json=body)
+
+        with ThreadPoolExecutor(32) as pool:
+            answers = list(pool.map(send, work))
+    assert all(r.status_code < 500 for _, r in answers), [r.text for _, r in answers if r.status_code >= 500][:3]
+    wrong = [(cad, r.status_code) for cad, r in answers if cad is not None and (
+        r.status_code != 200 or r.json()["results"][0]["matches"][0]["cad_id"] != cad)]
+    assert wrong == [] and sum(cad is not None for cad, _ in answers) == 200
+
+
+def test_a_stopping_process_is_done_before_compose_kills_the_container():
+    import re
+
+    from service.settings import Settings
+    from service.supervisor import stop_seconds
+
+    compose = (REPO / "docker-compose.yml").read_text()
+    grace = int(re.search(r"stop_grace_period: (\d+)s", compose).group(1))
+    assert stop_seconds(Settings()) + 2.0 < grace  # the supervisor's own kill comes first
