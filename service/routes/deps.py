@@ -106,7 +106,7 @@ def allowed_path(settings: Settings, raw: str, field: str, also: tuple[Path, ...
     one of ``also``); ForbiddenPathError otherwise, InvalidInputError when it is no folder."""
     try:
         path = Path(raw).expanduser().resolve()
-    except (ValueError, OSError) as exc:  # an embedded NUL, a component over the name limit
+    except (ValueError, OSError, RuntimeError) as exc:  # a NUL, a component over the name limit, ~nosuchuser
         raise InvalidInputError(f"{field} is not a usable path ({exc})", field) from None
     roots = [Path(r).expanduser().resolve() for r in settings.allowed_roots] + [
         p.resolve() for p in also

@@ -135,6 +135,9 @@ def test_admin_bodies_are_read_after_the_token_and_non_utf8_is_malformed_json(ma
     assert r.status_code == 422 and r.json()["error"]["field"] == "cad_root"
     r = client.post("/index/rebuild", content=b'{"index_type": "flat", "extra": 1}', headers=auth)
     assert r.status_code == 422 and r.json()["error"]["field"] == "extra"
+    for field in ("cad_root", "checkpoint"):  # schemathesis found this one: a 500 from expanduser
+        r = client.post("/index/rebuild", json={field: "~no-such-user-here/x"}, headers=auth)
+        assert r.status_code == 422 and r.json()["error"]["field"] == field, r.text
 
 
 # ------------------------------------------------------------------ shutdown (F6, F12)
