@@ -21,13 +21,14 @@ from fastapi import FastAPI
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
+from service.body_parser import BodyParser
 from service.deadlines import DeadlineMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
 from service.errors import register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager
 from service.routes import ROUTERS
-from service.routes.retrieve import request_schemas
+from service.routes.retrieve import parse_request, request_schemas
 from service.serving_index import build_serving_index, load_serving_version
 from service.session import IndexFollower, claim_current, session_owns_current, startup_lock
 from service.settings import LOG_FORMAT, Settings
@@ -223,6 +224,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
             if follower is not None:
                 follower.stop()
             await batcher.stop()
+            app.state.body_parser.close()
             metrics.close()
             if not task.done():
                 log.info("shutting down while the startup build runs; it finishes in the background")
@@ -241,6 +243,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     app.state.freeze_gc = bool(freeze_gc)
     app.state.draining = False  # set by the server on SIGTERM (service/supervisor.py)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
+    app.state.body_parser = BodyParser(parse_request)
     register_error_handlers(app)
     for router in ROUTERS:
         app.include_router(router)

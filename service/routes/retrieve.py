@@ -7,7 +7,6 @@ was measured and taken out: docs/benchmarks/service.md).
 
 from __future__ import annotations
 
-import asyncio
 import gc
 import logging
 
@@ -63,9 +62,9 @@ async def answer(app, raw: bytes) -> bytes:
     Raises:
         ServiceError: every client mistake (4xx, naming the field) and 503 before an index.
     """
-    # a large body (points as a JSON list) takes most of a second to parse: off the loop; the
-    # parse still holds the GIL while it builds the lists (docs/benchmarks/service.md, F7)
-    request = parse_request(raw) if len(raw) < PAUSE_GC_FROM_BYTES else await asyncio.to_thread(parse_request, raw)
+    # a large body (points as a JSON list) takes most of a second to parse: in the worker
+    # process of service/body_parser.py, which a thread's GIL would not leave the loop free
+    request = parse_request(raw) if len(raw) < PAUSE_GC_FROM_BYTES else await app.state.body_parser(raw)
     settings: Settings = app.state.settings
     serving = current_serving(app)
     response = await query.retrieve(request, serving, app.state.batcher.embed,

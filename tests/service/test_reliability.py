@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 
@@ -275,3 +276,38 @@ def test_a_stopping_process_is_done_before_compose_kills_the_container():
     compose = (REPO / "docker-compose.yml").read_text()
     grace = int(re.search(r"stop_grace_period: (\d+)s", compose).group(1))
     assert stop_seconds(Settings()) + 2.0 < grace  # the supervisor's own kill comes first
+
+
+# ------------------------------------------------------------------ large bodies (F7)
+def test_large_bodies_parsed_in_the_worker_process_answer_as_small_ones(make_client, cad_db, db_ids, helpers):
+    """The same request, once small (parsed in the loop) and once padded with whitespace past
+    PAUSE_GC_FROM_BYTES (parsed in service/body_parser.py's worker process): equal answers and
+    equal errors."""
+    from service.routes.retrieve import PAUSE_GC_FROM_BYTES
+
+    client = make_client(min_points=1)  # the two-triangle mesh is enough
+    vox = helpers.cad_voxels(cad_db, db_ids[2])
+    points = helpers.voxel_center_points(vox.occupancy, vox.extents, np.eye(3), [0.5, 0.0, -1.0])
+    box = {"center": [0.5, 0.0, -1.0], "extents": vox.extents.tolist()}
+    faces = [[0, 1, 2], [2, 3, 4]]
+    bodies = [
+        {"objects": [{"points": points.tolist(), "box": box}], "top_k": 3},
+        {"objects": [{"voxels": {"indices": np.argwhere(vox.occupancy).tolist()}, "scale": vox.scale.tolist()},
+                     {"mesh": {"vertices": points[:5].tolist(), "faces": faces}, "box": box}], "top_k": 2},
+        {"objects": [{"voxels": {"indices": [[10**31, 0, 0]]}, "scale": [1, 1, 1]}]},  # 422 naming the field
+        {"objects": [{"points": points.tolist(), "box": {**box, "extents": [1, -1, 1]}}]},
+        {"objects": [{"mesh": {"vertices": points[:5].tolist(), "faces": [[0, 1, 99]]}, "box": box}]},
+    ]
+    statuses = []
+    for body in bodies:
+        raw = json.dumps(body).encode()
+        padded = raw[:-1] + b" " * PAUSE_GC_FROM_BYTES + raw[-1:]
+        small, large = (client.post("/retrieve", content=b, headers={"content-type": "application/json"})
+                        for b in (raw, padded))
+        assert (large.status_code, large.json()) == (small.status_code, small.json()), body["objects"][0].keys()
+        statuses.append(large.status_code)
+    assert statuses == [200, 200, 422, 422, 422]
+    bad = b'{"objects": [' + b" " * PAUSE_GC_FROM_BYTES + b"}"
+    r = client.post("/retrieve", content=bad, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "malformed_json"
+    assert client.app.state.body_parser._pool is not None  # the worker process did parse them
