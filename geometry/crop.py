@@ -77,6 +77,7 @@ def crop_mesh_points(
     spec: GridSpec = DEFAULT_GRID,
     density: float = 4.0,
     seed: int = 0,
+    max_samples: int | None = None,
 ) -> np.ndarray:
     """Returns (M, 3) box-frame surface samples of a mesh that lie inside the padded box.
 
@@ -91,6 +92,8 @@ def crop_mesh_points(
         spec: grid resolution and padding.
         density: samples per voxel-face area (> 0).
         seed: seed of the sampling generator.
+        max_samples: ValueError when the surface needs more samples than this (its touching
+            triangles are sampled whole: a huge triangle through a small box asks for billions).
     """
     if not (np.isfinite(density) and density > 0):
         raise ValueError(f"`density` must be > 0, got {density!r}")
@@ -108,7 +111,11 @@ def crop_mesh_points(
         return np.zeros((0, 3))
     areas = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
     voxel = float(np.prod(spec.voxel_size(box.extents)) ** (1.0 / 3.0))
-    count = int(np.ceil(density * areas.sum() / voxel**2))
+    wanted = density * areas.sum() / voxel**2 if voxel > 0 else np.inf
+    if not np.isfinite(wanted) or (max_samples is not None and wanted > max_samples):
+        raise ValueError(f"`mesh` needs {wanted:.3g} surface samples at this box's voxel size, more than "
+                         f"{max_samples if max_samples is not None else 'a finite count'}")
+    count = int(np.ceil(wanted))
     rng = np.random.default_rng(seed)
     samples = [tris.reshape(-1, 3)]
     if count > 0 and areas.sum() > 0:

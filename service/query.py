@@ -198,11 +198,14 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
     if obj.scale is not None:
         if not all(math.isfinite(x) and x > 0 for x in obj.scale):
             raise InvalidInputError(f"{field}.scale must be 3 finite numbers > 0, got {obj.scale}", f"{field}.scale")
-        scale = scale_vector(obj.scale)
+        scale, source = scale_vector(obj.scale), f"{field}.scale"
     elif box is not None:
-        scale = scale_vector(box.extents)
+        scale, source = scale_vector(box.extents), f"{field}.box"
     else:
         raise InvalidInputError(f"{field}.scale is required when no box is given", f"{field}.scale")
+    if not np.all(scale > 0):  # a ratio beyond float32 (1e-320 against 1) underflows to 0
+        raise InvalidInputError(f"{source}: the proportions are too extreme (a ratio over 1e38 between "
+                                f"axes)", source)
     if box is None:
         # the grid's own frame: centred, unit diagonal (extents = scale), no rotation
         box = OrientedBox(np.zeros(3), scale.astype(np.float64), np.eye(3))
@@ -293,7 +296,12 @@ def mesh_query(obj: MeshObject, spec: GridSpec, max_points: int, field: str, min
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InvalidInputError(f"{sub}: vertex indices must lie in [0, {len(vertices)})", sub)
     box = to_box(obj.box, f"{field}.box")
-    local = crop_mesh_points(SimpleNamespace(vertices=vertices, faces=faces), box, spec, density=CROP_SAMPLE_DENSITY, seed=0)
+    try:
+        local = crop_mesh_points(SimpleNamespace(vertices=vertices, faces=faces), box, spec,
+                                 density=CROP_SAMPLE_DENSITY, seed=0, max_samples=max_points)
+    except ValueError as exc:  # only the sample count is left to fail here
+        raise LimitExceededError(f"{field}.mesh: {exc} (CADRET_MAX_POINTS); send the part of the mesh "
+                                 "near the box", f"{field}.mesh") from None
     if len(local) < max(1, min_points):
         raise InvalidInputError(
             f"{field}: the mesh gives {len(local)} surface samples inside the box (+ padding), fewer "

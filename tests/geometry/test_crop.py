@@ -89,6 +89,22 @@ def test_crop_mesh_points_outside_box_is_empty():
     assert crop_mesh_points(mesh, box).shape == (0, 3)
 
 
+def test_crop_mesh_points_refuses_more_samples_than_allowed():
+    """A triangle 2 km wide through a 1 m box asked for 3e9 samples (75 GB) before any check."""
+    from types import SimpleNamespace
+
+    huge = SimpleNamespace(vertices=np.array([[-1000.0, -1000, 0], [1000, -1000, 0], [0, 1000, 0]]),
+                           faces=np.array([[0, 1, 2]]))
+    box = OrientedBox([0, 0, 0], [1.0, 1.0, 1.0], np.eye(3))
+    with pytest.raises(ValueError, match="surface samples"):
+        crop_mesh_points(huge, box, max_samples=1_000_000)
+    mesh = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    assert len(crop_mesh_points(mesh, box, max_samples=1_000_000)) > 0  # a normal mesh passes
+    tiny = OrientedBox([0, 0, 0], [1e-320, 1.0, 1.0], np.eye(3))  # its voxel volume underflows
+    with pytest.raises(ValueError, match="surface samples"):
+        crop_mesh_points(mesh, tiny)
+
+
 def test_placement_maps_cad_box_onto_scan_box():
     rng = np.random.default_rng(3)
     cad_lo, cad_hi = np.array([-0.3, -0.2, -0.25]), np.array([0.3, 0.45, 0.2])

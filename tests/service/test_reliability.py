@@ -230,6 +230,24 @@ def test_sigterm_answers_every_request_sent_and_exits_within_its_bound(
     assert stalled_status == 503 and exit_s < bound + 2.0, exit_s  # cancelled at the grace, told so
 
 
+# ------------------------------------------------------------------ found by the probes (F2)
+@pytest.mark.parametrize(("obj", "field"), [
+    ({"voxels": {"indices": [[0, 0, 0]]}, "scale": [1e-320, 1.0, 1.0]}, "objects[0].scale"),
+    ({"voxels": {"indices": [[0, 0, 0]]}, "box": {"center": [0, 0, 0], "extents": [1e-320, 1.0, 1.0]}},
+     "objects[0].box"),
+    ({"mesh": {"vertices": [[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]], "faces": [[0, 1, 2]]},
+      "box": {"center": [0, 0, 0], "extents": [1e-320, 1.0, 1.0]}}, "objects[0].mesh"),
+    ({"mesh": {"vertices": [[-1000, -1000, 0], [1000, -1000, 0], [0, 1000, 0]], "faces": [[0, 1, 2]]},
+      "box": {"center": [0, 0, 0], "extents": [1.0, 1.0, 1.0]}}, "objects[0].mesh"),
+])
+def test_proportions_beyond_float32_and_oversized_mesh_samples_are_422s(client, obj, field):
+    """The extreme-number fuzzer's finds: a scale ratio of 1e-320 underflowed to a zero extent
+    (500); a tiny box made a mesh's sample count infinite (500); a huge triangle through a
+    small box asked for 3e9 samples."""
+    r = client.post("/retrieve", json={"objects": [obj], "top_k": 1})
+    assert r.status_code == 422 and r.json()["error"]["field"] == field, r.text
+
+
 # ------------------------------------------------------------------ batch isolation (F1)
 POISON = [  # bodies that once failed a whole micro-batch or answered 500 (issue #21 F1, F2)
     {"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "box": {"center": [0, 0, 0], "extents": [1e-300] * 3}}]},
