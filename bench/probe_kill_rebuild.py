@@ -4,10 +4,13 @@ nothing left behind and the killed job's status true? (issue #21: the kill loop)
     .venv/bin/python bench/probe_kill_rebuild.py --cads DIR --cads-b DIR --cache DIR
         [--kills 50] [--seed 0] [--max-delay 3]
 
-Each round starts a real `cadret serve` (one process, admin token set, ``--cads-b``'s parent
-allowed), waits until ready, asks for a rebuild onto the other CAD folder (alternating), and
-SIGKILLs the server after a seeded random delay in [0, ``--max-delay``] s, so that the kills
-land in the build, the validation, the persist and the swap. The next round's start is the
+First one rebuild onto ``--cads-b`` runs to its end, so the voxel and embedding caches hold
+both folders. Each round then starts a real `cadret serve` (one process, admin token set,
+``--cads-b``'s parent allowed), waits until ready, asks for a rebuild onto the other CAD folder
+with another index type (folders alternate, types cycle flat / hnsw / ivf, so each rebuild
+builds and persists a new version from the caches instead of loading one), and SIGKILLs the
+server after a seeded random delay in [0, ``--max-delay``] s, so that the kills land in the
+build, the validation, the persist and the swap. The next round's start is the
 restart under test; it passes when: the server is ready within 10 minutes; the store's
 CURRENT loads with every checksum verified (``IndexStore.load``) and is the version served;
 no ``.tmp-*`` folder and no version written after CURRENT last moved are left (startup
@@ -89,8 +92,14 @@ def main() -> int:
     from index.store import IndexStore
 
     survived, failures, job_id, at_kill, outcomes = 0, [], None, None, {"succeeded": 0, "failed": 0}
+    stages: dict[str, int] = {}  # the stage each killed job had reached
+    auth = {"Authorization": f"Bearer {TOKEN}"}
     proc = start(args, port)
     with httpx.Client(base_url=base, timeout=30) as http:
+        wait_ready(proc, port, "server", timeout=600)
+        warm = http.post("/index/rebuild", json={"cad_root": str(args.cads_b)}, headers=auth).json()["id"]
+        while http.get(f"/index/jobs/{warm}", headers=auth).json()["status"] not in ("succeeded", "failed"):
+            time.sleep(0.5)
         for kill in range(args.kills + 1):
             try:
                 wait_ready(proc, port, "server", timeout=600)
@@ -101,18 +110,19 @@ def main() -> int:
                     else:
                         survived += 1
                     if job_id is not None:
-                        status = http.get(f"/index/jobs/{job_id}", headers={"Authorization": f"Bearer {TOKEN}"})
+                        status = http.get(f"/index/jobs/{job_id}", headers=auth)
                         outcomes[status.json()["status"]] = outcomes.get(status.json()["status"], 0) + 1
+                        stages[status.json()["stage"]] = stages.get(status.json()["stage"], 0) + 1
             except RuntimeError as exc:
                 failures.append((kill, [str(exc)]))
             if kill == args.kills:
                 break
-            target = args.cads_b if kill % 2 == 0 else args.cads
-            r = http.post("/index/rebuild", json={"cad_root": str(target)}, headers={"Authorization": f"Bearer {TOKEN}"})
+            target = {"cad_root": str(args.cads_b if kill % 2 == 0 else args.cads),
+                      "index_type": ("flat", "hnsw", "ivf")[kill % 3]}
+            r = http.post("/index/rebuild", json=target, headers=auth)
             if r.status_code == 503:  # ready a moment before the startup thread ends: once more
                 time.sleep(0.5)
-                r = http.post("/index/rebuild", json={"cad_root": str(target)},
-                              headers={"Authorization": f"Bearer {TOKEN}"})
+                r = http.post("/index/rebuild", json=target, headers=auth)
             job_id = r.json()["id"] if r.status_code == 202 else None
             if job_id is None:
                 failures.append((kill + 1, [f"rebuild refused: {r.status_code} {r.text[:200]}"]))
@@ -124,7 +134,7 @@ def main() -> int:
         proc.terminate()
         proc.wait(60)
     print(f"kill -9 during rebuilds: {survived} of {args.kills} restarts ready on a checksum-valid CURRENT with "
-          f"nothing left behind and a true job status (killed jobs read: {outcomes})")
+          f"nothing left behind and a true job status (killed jobs read: {outcomes}; their stages: {stages})")
     for kill, problems in failures:
         print(f"  after kill {kill}: {'; '.join(problems)}")
     return 0 if survived == args.kills else 1
