@@ -18,17 +18,24 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
 from service.body_parser import BodyParser
 from service.deadlines import DeadlineMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
-from service.errors import register_error_handlers
+from service.errors import drop_fastapi_validation_error, register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
 from service.rebuild import RebuildManager
+from service.request_id import HEADER as REQUEST_ID_HEADER
+from service.request_id import RequestIdMiddleware
 from service.routes import ROUTERS
-from service.routes.retrieve import parse_request, request_schemas
+from service.routes import index as index_routes
+from service.routes import retrieve as retrieve_routes
+from service.routes.index import SNAPSHOTS_PATH
+from service.routes.retrieve import parse_body
+from service.routes.web import mount_web
 from service.serving_index import build_serving_index, load_serving_version
 from service.session import IndexFollower, claim_current, session_owns_current, startup_lock
 from service.settings import LOG_FORMAT, Settings
@@ -155,20 +162,25 @@ def _startup(app: FastAPI) -> None:
 
 
 class ServiceApp(FastAPI):
-    """The FastAPI app with the service's own outer ASGI layers: metrics (outermost, so they
-    see every response, 408s and 413s included), the body deadline and the body limit, in
-    front of FastAPI's own stack."""
+    """The FastAPI app with the service's own outer ASGI layers: the request id (outermost, so
+    every answer carries it), metrics (they see every response, 408s and 413s included), the
+    body deadline and the body limit (snapshot uploads have their own), in front of FastAPI's
+    own stack."""
 
     def build_middleware_stack(self):
         settings = self.state.settings
-        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes)
+        stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes,
+                                    per_path={SNAPSHOTS_PATH: (settings.max_snapshot_bytes,
+                                                               "CADRET_MAX_SNAPSHOT_BYTES")})
         stack = DeadlineMiddleware(stack, seconds=settings.body_timeout_s)
-        return MetricsMiddleware(stack, metrics=self.state.metrics)
+        return RequestIdMiddleware(MetricsMiddleware(stack, metrics=self.state.metrics, routes=self.router.routes))
 
     def openapi(self) -> dict:
         if self.openapi_schema is None:
             schema = super().openapi()  # sets self.openapi_schema
-            schema.setdefault("components", {}).setdefault("schemas", {}).update(request_schemas())
+            schema.setdefault("components", {}).setdefault("schemas", {}).update(
+                {**retrieve_routes.request_schemas(), **index_routes.request_schemas()})
+            drop_fastapi_validation_error(schema)
         return self.openapi_schema
 
 
@@ -206,6 +218,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
             max_batch=settings.max_batch,
             max_wait_ms=settings.max_wait_ms,
             on_batch=lambda n, s: (metrics.batch_size.observe(n), metrics.batch_seconds.observe(s)),
+            on_timing=metrics.observe_encoder,
             thread_init=lambda: configure_threads(settings),
             workers=settings.workers_per_process,
             pin_threads=thread_pinner(settings),
@@ -234,6 +247,8 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
         version="0.1.0",
         description=API_DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served by service.routes.web from local assets, not a CDN
+        redoc_url=None,  # ReDoc would load its script from a CDN: a blank page offline
         **_telemetry_option(settings),
     )
     app.state.settings = settings
@@ -243,10 +258,21 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     app.state.freeze_gc = bool(freeze_gc)
     app.state.draining = False  # set by the server on SIGTERM (service/supervisor.py)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
-    app.state.body_parser = BodyParser(parse_request)
+    app.state.body_parser = BodyParser(parse_body)
+    metrics.watch_jobs(app.state.jobs.files.states)
+    if settings.cors_origins:  # opt-in: without it browsers keep other origins' pages out
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "HEAD", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", REQUEST_ID_HEADER.decode()],
+            expose_headers=[REQUEST_ID_HEADER.decode(), "Location"],
+            max_age=600,
+        )
     register_error_handlers(app)
     for router in ROUTERS:
         app.include_router(router)
+    mount_web(app)
     return app
 
 

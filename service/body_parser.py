@@ -3,7 +3,8 @@
 Parsing a body of points as a JSON list (24 MB for 900k points) takes most of a second of
 CPU, and in a thread of the server process it holds the GIL all along: every other request,
 ``/health/live`` included, waits. ``BodyParser`` hands such bodies to one worker process,
-which runs the same parse (``parse`` is the route's ``parse_request``) and then replaces each
+which runs the same parse (``parse`` is the route's ``parse_body``: a JSON body, or a multipart
+body's request part and file parts) and then replaces each
 long list of numbers by the numpy array the query code would make of it (``compact``), so the
 request comes back pickled: arrays are copied, not rebuilt one number at a time. A client
 mistake comes back as the same ServiceError (status, code, message, field, details).
@@ -50,15 +51,16 @@ def compact(request):
     return request
 
 
-def _parse_in_worker(parse, raw: bytes):  # pragma: no cover - runs in the worker process
+def _parse_in_worker(parse, args):  # pragma: no cover - runs in the worker process
     try:
-        return "ok", compact(parse(raw))
+        return "ok", compact(parse(*args))
     except ServiceError as exc:
         return "error", (exc.status, exc.code, exc.message, exc.field, exc.details)
 
 
 class BodyParser:
-    """Parses raw bodies with ``parse`` in one worker process (started at the first body)."""
+    """Parses raw bodies with ``parse`` (a module-level function, so that it pickles) in one
+    worker process (started at the first body)."""
 
     def __init__(self, parse) -> None:
         self.parse = parse
@@ -70,14 +72,14 @@ class BodyParser:
             self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
         return self._pool
 
-    async def __call__(self, raw: bytes):
-        """Returns the parsed (compacted) request; raises the ServiceError of a bad body."""
+    async def __call__(self, *args):
+        """Returns ``parse(*args)``, the request compacted; raises the ServiceError of a bad body."""
         loop = asyncio.get_running_loop()
         try:
-            kind, value = await loop.run_in_executor(self._executor(), _parse_in_worker, self.parse, raw)
+            kind, value = await loop.run_in_executor(self._executor(), _parse_in_worker, self.parse, args)
         except BrokenProcessPool:  # the worker died (killed, out of memory): parse here, a new one next time
             self._pool = None
-            return await asyncio.to_thread(self.parse, raw)
+            return await asyncio.to_thread(self.parse, *args)
         if kind == "error":
             status, code, message, field, details = value
             error = ServiceError(message, field, details)

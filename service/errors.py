@@ -1,8 +1,9 @@
 """The service's domain exceptions with their HTTP statuses, and the JSON error body.
 
-Errors are JSON ``{"error": {"status", "code", "message", "field"}}`` where ``field`` names
-the request field at fault in the form ``objects[0].box.extents``. Client mistakes are 4xx;
-a 5xx only ever means a fault of the service.
+Errors are JSON ``{"error": {"status", "code", "message", "field", "details"}}`` where ``field``
+names the request field at fault in the form ``objects[0].box.extents`` (``details``: every
+problem, when a body has several). Client mistakes are 4xx; a 5xx only ever means a fault of
+the service (or 503: no index yet). ``error_responses`` declares them in the OpenAPI document.
 """
 
 from __future__ import annotations
@@ -12,10 +13,15 @@ import logging
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.routing import iter_route_contexts
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from geometry import MeshLoadError
 from index.store import IndexCorruptError, IndexMismatchError
+from readers.snapshot import SnapshotError
+from service.request_id import current_request_id
+from service.schemas import ErrorResponse
 
 log = logging.getLogger("cadret.service")
 
@@ -24,9 +30,9 @@ _OBJECT_TAGS = ("voxels", "points", "mesh")
 _UNION_TAGS = {
     "voxels": ("dense", "indices", "packed"),
     "rotation": ("quaternion", "matrix", "yaw"),
-    "points": ("list", "base64"),
-    "vertices": ("list", "base64"),
-    "faces": ("list", "base64"),
+    "points": ("list", "base64", "file"),
+    "vertices": ("list", "base64", "file"),
+    "faces": ("list", "base64", "file"),
     "box": ("extents", "trs", "size"),
 }
 
@@ -65,10 +71,28 @@ class MalformedJsonError(ServiceError):
     status = 422
     code = "malformed_json"
 
-    def __init__(self, position: int | None, reason: str) -> None:
+    def __init__(self, position: int | None, reason: str, field: str = "body") -> None:
         at = f" at character {position}" if position is not None else ""
-        message = f"body: not valid JSON{at} ({reason})"
-        super().__init__(message, "body", [{"field": "body", "message": message}])
+        message = f"{field}: not valid JSON{at} ({reason})"
+        super().__init__(message, field, [{"field": field, "message": message}])
+
+
+class MalformedBodyError(ServiceError):
+    """The body cannot be decoded as its headers say (a broken gzip stream or multipart body)."""
+
+    status = 400
+    code = "malformed_body"
+
+
+class UnsupportedMediaTypeError(ServiceError):
+    """A Content-Type or Content-Encoding the route does not read; ``accepted`` lists what it does."""
+
+    status = 415
+    code = "unsupported_media_type"
+
+    def __init__(self, message: str, field: str, accepted: tuple[str, ...]) -> None:
+        super().__init__(message, field, [{"field": field, "message": message, "accepted": list(accepted)}])
+        self.accepted = accepted
 
 
 class InvalidInputError(ServiceError):
@@ -133,6 +157,20 @@ class JobRunningError(ServiceError):
     code = "rebuild_running"
 
 
+class VersionUnusableError(ServiceError):
+    """A stored index version that cannot go live here (damaged, or its checkpoint is gone)."""
+
+    status = 409
+    code = "version_unusable"
+
+
+class VersionConflictError(ServiceError):
+    """An uploaded snapshot names a version the store holds with other files."""
+
+    status = 409
+    code = "version_conflict"
+
+
 def format_loc(loc: tuple | list) -> str:
     """Returns a pydantic location as ``objects[0].box.extents`` (union tags dropped)."""
     parts: list[str] = []
@@ -147,6 +185,51 @@ def format_loc(loc: tuple | list) -> str:
         else:
             parts.append(("." if parts else "") + str(item))
     return "".join(parts) or "body"
+
+
+# what each error status means, for the OpenAPI document (a route may say more)
+ERROR_DESCRIPTIONS = {
+    401: "missing or wrong bearer token",
+    403: "admin endpoints disabled (CADRET_ADMIN_TOKEN not set)",
+    404: "no such resource",
+    408: "request body not received within CADRET_BODY_TIMEOUT_S (service/deadlines.py, any route reading a body)",
+    409: "a rebuild job is already running",
+    413: "request body larger than CADRET_MAX_BODY_BYTES",
+    415: "a body of a media type the route does not read (the error lists the accepted ones)",
+    422: "the body is not JSON, or not a valid request (the error names the field)",
+    500: "a fault of the service (logged; no internals in the body)",
+    503: "no index loaded yet (starting, building, or startup failed), or the process is stopping",
+}
+
+
+def error_responses(*statuses: int, descriptions: dict[int, str] | None = None) -> dict[int, dict]:
+    """Returns a route's ``responses=``: the error body for each status it can answer, and 500.
+
+    tests/service/test_openapi.py drives every route with bad requests and checks that the
+    statuses answered are exactly the ones declared here."""
+    notes = {**ERROR_DESCRIPTIONS, **(descriptions or {})}
+    out: dict[int, dict] = {}
+    for status in sorted({*statuses, 500}):
+        out[status] = {"model": ErrorResponse, "description": notes[status]}
+        if status == 401:
+            out[status]["headers"] = {"WWW-Authenticate": {"description": "Bearer", "schema": {"type": "string"}}}
+    return out
+
+
+def drop_fastapi_validation_error(doc: dict) -> dict:
+    """Removes the 422 ``HTTPValidationError`` FastAPI adds to every route with parameters.
+
+    The service never answers that shape (register_error_handlers turns validation errors into
+    the error body), and a route that can answer 422 declares it with ``error_responses``."""
+    for operations in doc.get("paths", {}).values():
+        for operation in operations.values():
+            response = operation.get("responses", {}).get("422", {})
+            if "HTTPValidationError" in str(response.get("content", "")):
+                del operation["responses"]["422"]
+    schemas = doc.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        schemas.pop(name, None)
+    return doc
 
 
 def error_json(status: int, code: str, message: str, field: str | None = None, **extra) -> JSONResponse:
@@ -186,10 +269,17 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+        if exc.status_code == 405:
+            return method_not_allowed(request)
+        code = {404: "not_found"}.get(exc.status_code, "http_error")
         response = error_json(exc.status_code, code, str(exc.detail))
-        response.headers.update(exc.headers or {})  # a 405's Allow
+        response.headers.update(exc.headers or {})
         return response
+
+    @app.exception_handler(SnapshotError)
+    async def _snapshot_error(request: Request, exc: SnapshotError) -> JSONResponse:
+        detail = [{"field": "body", "member": exc.member, "message": str(exc)}]
+        return error_json(422, f"snapshot_{exc.problem}", f"body: {exc}", "body", details=detail)
 
     @app.exception_handler(MeshLoadError)
     async def _mesh_error(request: Request, exc: MeshLoadError) -> JSONResponse:
@@ -197,11 +287,27 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(Exception)
     async def _internal_error(request: Request, exc: Exception) -> JSONResponse:
-        log.error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        log.error("%s %s failed (request %s)", request.method, request.url.path, current_request_id(),
+                  exc_info=exc)
         return internal_error_response()
 
     @app.exception_handler(IndexCorruptError)
     @app.exception_handler(IndexMismatchError)
     async def _index_error(request: Request, exc: Exception) -> JSONResponse:
-        log.error("index error: %s", exc)
+        log.error("index error (request %s): %s", current_request_id(), exc)
         return error_json(503, "index_unavailable", str(exc))
+
+
+def method_not_allowed(request: Request) -> JSONResponse:
+    """Returns the 405 for ``request`` with ``Allow`` listing the methods of every route of its
+    path (Starlette names only the first route that matched the path)."""
+    allowed: set[str] = set()
+    for route in iter_route_contexts(request.app.router.routes):  # included routers flattened
+        if route.matches(request.scope)[0] != Match.NONE:
+            allowed |= set(route.methods or ())
+    allow = ", ".join(sorted(allowed))
+    response = error_json(405, "method_not_allowed",
+                          f"method {request.method} is not allowed on {request.url.path} (allowed: {allow})",
+                          "method")
+    response.headers["Allow"] = allow
+    return response

@@ -1,9 +1,10 @@
-"""What the routes share: the settings and live snapshot dependencies, admin authentication,
-and the path policy of admin requests."""
+"""What the routes share: the settings and live snapshot dependencies, the parse of JSON bodies
+the routes read themselves, admin authentication, and the path policy of admin requests."""
 
 from __future__ import annotations
 
 import hmac
+import json
 from pathlib import Path
 from typing import Annotated
 
@@ -48,9 +49,10 @@ async def get_serving(request: Request) -> ServingIndex:
     return current_serving(request.app)
 
 
-def parse_body(raw: bytes, model: type[BaseModel]) -> BaseModel:
-    """Returns ``model`` validated from a raw JSON body (whatever its content-type): the routes
-    that read their bodies themselves (after authentication, or off the event loop).
+def parse_json(raw: bytes, model: type[BaseModel], field: str = "body") -> BaseModel:
+    """Returns ``model`` validated from a raw JSON body (whatever its content-type; ``field``:
+    what JSON errors name, a multipart body's part): the routes that read their bodies
+    themselves (after authentication, off the event loop, or from a multipart part).
 
     pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
     module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
@@ -59,8 +61,6 @@ def parse_body(raw: bytes, model: type[BaseModel]) -> BaseModel:
     Raises:
         MalformedJsonError: not JSON. InvalidRequestError: not a ``model`` (names the field).
     """
-    import json
-
     try:
         return model.model_validate_json(raw)
     except ValidationError as exc:
@@ -70,11 +70,11 @@ def parse_body(raw: bytes, model: type[BaseModel]) -> BaseModel:
     try:
         data = json.loads(raw)
     except UnicodeDecodeError:
-        raise MalformedJsonError(None, "not UTF-8 text") from None
+        raise MalformedJsonError(None, "not UTF-8 text", field) from None
     except json.JSONDecodeError as exc:
-        raise MalformedJsonError(exc.pos, exc.msg) from None
+        raise MalformedJsonError(exc.pos, exc.msg, field) from None
     except RecursionError:
-        raise MalformedJsonError(None, "nested too deeply") from None
+        raise MalformedJsonError(None, "nested too deeply", field) from None
     try:
         return model.model_validate(data)
     except ValidationError as exc:

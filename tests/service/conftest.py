@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import base64
 import shutil
+import socket
+import threading
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -109,53 +113,21 @@ def client(make_client):
 
 
 def free_port() -> int:
-    import socket
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
 @pytest.fixture
-def serve_app(make_settings):
-    """Returns a factory of real uvicorn servers, each in a thread, configured as `cadret
-    serve` configures its processes (service.supervisor: read deadlines, drain and grace);
-    ``serve_app(**settings)`` waits until /health/ready answers and returns the server, its
-    base URL in ``server.base``. Every server is stopped at the end of the test."""
-    import threading
-    import time
+def make_live_server(make_settings):
+    """Returns a factory of real uvicorn servers (`running_server`), each on a free port; a call
+    (settings overrides as keywords; ``as_served=True``: configured as `cadret serve`) returns
+    its base URL once ``/health/ready`` answers 200."""
+    from contextlib import ExitStack
 
-    import httpx
-
-    from service.app import create_app
-    from service.supervisor import draining_server, server_config
-
-    running = []
-
-    def serve(**overrides):
-        port = free_port()
-        settings = make_settings(port=port, log_level="warning", **overrides)
-        app = create_app(settings)
-        server = draining_server(app, server_config(app, settings))
-        thread = threading.Thread(target=server.run, daemon=True)
-        thread.start()
-        running.append((server, thread))
-        server.base, server.app = f"http://127.0.0.1:{port}", app
-        deadline = time.time() + 60
-        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
-            while time.time() < deadline:
-                try:
-                    if http.get(server.base + "/health/ready").status_code == 200:
-                        return server
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.05)
-        raise AssertionError("uvicorn did not become ready")
-
-    yield serve
-    for server, thread in running:
-        server.should_exit = True
-        thread.join(30)
+    with ExitStack() as stack:
+        yield lambda as_served=False, **overrides: stack.enter_context(
+            running_server(make_settings(**overrides), as_served=as_served))
 
 
 # ---------------------------------------------------------------- request helpers
@@ -181,6 +153,48 @@ def voxel_center_points(occupancy: np.ndarray, extents, rotation, center) -> np.
     return centers @ np.asarray(rotation).T + np.asarray(center)
 
 
+@contextmanager
+def running_server(settings, timeout: float = 60.0, as_served: bool = False):
+    """Runs the app of ``settings`` under a real uvicorn server in a thread, on a free port;
+    yields its base URL once /health/ready answers 200, and stops it on exit.
+
+    ``as_served``: the server `cadret serve` runs in each process (service.supervisor: the
+    header deadline's protocol, the drain and grace of its shutdown) instead of a plain one;
+    off by default, as its stop drains for CADRET_DRAIN_S first."""
+    import httpx
+    import uvicorn
+
+    from service.app import create_app
+    from service.supervisor import draining_server, server_config
+
+    port = free_port()
+    app = create_app(settings)
+    if as_served:
+        served = settings.model_copy(update={"host": "127.0.0.1", "port": port, "log_level": "warning"})
+        server = draining_server(app, server_config(app, served))
+    else:
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + timeout
+    try:
+        with httpx.Client(timeout=2) as http:  # one client: a bare httpx.get builds a TLS context each time
+            while True:
+                try:
+                    if http.get(base + "/health/ready").status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.time() > deadline or not thread.is_alive():
+                    raise AssertionError("uvicorn did not become ready")
+                time.sleep(0.05)
+        yield base
+    finally:
+        server.should_exit = True
+        thread.join(30 if as_served else 10)
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """The request helpers above, as a fixture (test modules cannot import conftest)."""
@@ -188,7 +202,7 @@ def helpers():
 
     return SimpleNamespace(
         cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points,
-        free_port=free_port,
+        free_port=free_port, running_server=running_server,
     )
 
 

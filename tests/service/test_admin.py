@@ -68,8 +68,8 @@ def test_failed_rebuild_keeps_old_index(make_client, cad_db_b, tmp_path):
 
 
 @pytest.fixture
-def live_server(serve_app, cad_db_b):
-    return serve_app(admin_token=TOKEN, allowed_roots=[cad_db_b.parent]).base
+def live_server(make_live_server, cad_db_b):
+    return make_live_server(admin_token=TOKEN, allowed_roots=[cad_db_b.parent])
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@ service cleans at startup, its read deadlines and its bounded, draining shutdown
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import random
@@ -63,11 +64,11 @@ def _request_head(length: int) -> bytes:
             f"Content-Length: {length}\r\n\r\n").encode()
 
 
-def test_silent_and_partial_header_connections_are_closed_at_the_header_deadline(serve_app):
-    server = serve_app(header_timeout_s=0.5, body_timeout_s=5.0)
-    silent, partial = _connect(server.base), _connect(server.base)
+def test_silent_and_partial_header_connections_are_closed_at_the_header_deadline(make_live_server):
+    base = make_live_server(as_served=True, header_timeout_s=0.5, body_timeout_s=5.0)
+    silent, partial = _connect(base), _connect(base)
     partial.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\nX-Slow: ")
-    with httpx.Client(base_url=server.base, timeout=5) as http:
+    with httpx.Client(base_url=base, timeout=5) as http:
         assert http.get("/health/live").status_code == 200  # the others are served meanwhile
     for sock in (silent, partial):
         data, seconds = _read_until_closed(sock, 5.0)
@@ -75,9 +76,9 @@ def test_silent_and_partial_header_connections_are_closed_at_the_header_deadline
         sock.close()
 
 
-def test_a_keep_alive_connection_that_stalls_its_next_headers_is_closed(serve_app):
-    server = serve_app(header_timeout_s=0.5, body_timeout_s=5.0)
-    sock = _connect(server.base)
+def test_a_keep_alive_connection_that_stalls_its_next_headers_is_closed(make_live_server):
+    base = make_live_server(as_served=True, header_timeout_s=0.5, body_timeout_s=5.0)
+    sock = _connect(base)
     sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\n")
     first = sock.recv(65536)
     assert first.startswith(b"HTTP/1.1 200")
@@ -91,9 +92,9 @@ def test_a_keep_alive_connection_that_stalls_its_next_headers_is_closed(serve_ap
     sock.close()
 
 
-def test_a_partial_body_gets_a_408_at_the_body_deadline(serve_app):
-    server = serve_app(header_timeout_s=5.0, body_timeout_s=0.5)
-    sock = _connect(server.base)
+def test_a_partial_body_gets_a_408_at_the_body_deadline(make_live_server):
+    base = make_live_server(as_served=True, header_timeout_s=5.0, body_timeout_s=0.5)
+    sock = _connect(base)
     sock.sendall(_request_head(1000) + b'{"objects": [')
     data, seconds = _read_until_closed(sock, 5.0)
     head, _, body = data.partition(b"\r\n\r\n")
@@ -104,10 +105,10 @@ def test_a_partial_body_gets_a_408_at_the_body_deadline(serve_app):
     sock.close()
 
 
-def test_a_body_sent_in_pieces_within_the_deadline_is_answered(serve_app):
-    server = serve_app(header_timeout_s=5.0, body_timeout_s=2.0)
+def test_a_body_sent_in_pieces_within_the_deadline_is_answered(make_live_server):
+    base = make_live_server(as_served=True, header_timeout_s=5.0, body_timeout_s=2.0)
     body = json.dumps({"objects": [{"voxels": {"indices": [[1, 1, 1]]}, "scale": [1, 1, 1]}], "top_k": 2}).encode()
-    sock = _connect(server.base)
+    sock = _connect(base)
     sock.sendall(_request_head(len(body)) + body[:10])
     time.sleep(0.3)
     sock.sendall(body[10:])
@@ -259,12 +260,12 @@ POISON = [  # bodies that once failed a whole micro-batch or answered 500 (issue
 
 
 @pytest.mark.slow
-def test_hostile_requests_never_fail_their_batch_neighbours(serve_app, cad_db, db_ids, helpers):
+def test_hostile_requests_never_fail_their_batch_neighbours(make_live_server, cad_db, db_ids, helpers):
     """50 hostile and 200 valid requests at once (the issue's mix of 1 to 4), micro-batched
     together: every valid one is answered right (its CAD first), no answer is a 5xx."""
     from concurrent.futures import ThreadPoolExecutor
 
-    server = serve_app(max_wait_ms=5.0)
+    base = make_live_server(as_served=True, max_wait_ms=5.0)
     valid = {}
     for cad in db_ids[:6]:
         vox = helpers.cad_voxels(cad_db, cad)
@@ -272,7 +273,7 @@ def test_hostile_requests_never_fail_their_batch_neighbours(serve_app, cad_db, d
     work = [(None, POISON[i % len(POISON)]) for i in range(50)]
     work += [(cad, valid[cad]) for i in range(40) for cad in list(valid)[:5]]
     random.Random(0).shuffle(work)
-    with httpx.Client(base_url=server.base, timeout=120, limits=httpx.Limits(max_connections=32)) as http:
+    with httpx.Client(base_url=base, timeout=120, limits=httpx.Limits(max_connections=32)) as http:
         def send(item):
             cad, body = item
             return cad, http.post("/retrieve", json=body)
@@ -328,4 +329,17 @@ def test_large_bodies_parsed_in_the_worker_process_answer_as_small_ones(make_cli
     bad = b'{"objects": [' + b" " * PAUSE_GC_FROM_BYTES + b"}"
     r = client.post("/retrieve", content=bad, headers={"content-type": "application/json"})
     assert r.status_code == 422 and r.json()["error"]["code"] == "malformed_json"
+    # multipart bodies (the request part padded, an NPY file part) on /retrieve and /retrieve/scene alike
+    npy = io.BytesIO()
+    np.save(npy, points.astype(np.float32))
+    for route, request in (("/retrieve", {"objects": [{"points": {"file": "scan"}, "box": box}], "top_k": 3}),
+                           ("/retrieve/scene", {"objects": [{"points": {"file": "scan"}, "box": box}]}),
+                           ("/retrieve", {"objects": [{"points": {"file": "nope"}, "box": box}]})):
+        raw = json.dumps(request)
+        small, large = (client.post(route, data={"request": part},
+                                    files={"scan": ("scan.npy", npy.getvalue(), "application/octet-stream")})
+                        for part in (raw, raw[:-1] + " " * PAUSE_GC_FROM_BYTES + raw[-1:]))
+        assert (large.status_code, large.content) == (small.status_code, small.content), (route, small.text[:200])
+        statuses.append(large.status_code)
+    assert statuses[-3:] == [200, 200, 422]
     assert client.app.state.body_parser._pool is not None  # the worker process did parse them

@@ -59,19 +59,20 @@ def _probe_operation(operation, mode, base: str, session, sent: dict) -> None:
         assert mode.value == "negative", label
 
 
-def test_schemathesis_finds_no_server_error(serve_app, capsys):
+def test_schemathesis_finds_no_server_error(make_live_server, capsys):
     import requests
     from schemathesis import GenerationMode
 
-    server = serve_app(admin_token=TOKEN)
-    schema = schemathesis.openapi.from_url(server.base + "/openapi.json")
+    schemathesis.serializer.alias("application/x-tar", "application/octet-stream")  # snapshot uploads: raw bytes
+    base = make_live_server(as_served=True, admin_token=TOKEN)
+    schema = schemathesis.openapi.from_url(base + "/openapi.json")
     sent = {"requests": 0, "4xx": 0}
     operations = [result.ok() for result in schema.get_all_operations()]
     assert len(operations) >= 8  # every route of the service is in the document
     with requests.Session() as session:
         for operation in operations:
             for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
-                _probe_operation(operation, mode, server.base, session, sent)
+                _probe_operation(operation, mode, base, session, sent)
     with capsys.disabled():
         print(f"\nschemathesis: {sent['requests']} requests over {len(operations)} operations, "
               f"{sent['4xx']} 4xx, 0 5xx")
@@ -147,12 +148,12 @@ def hostile_bodies(draw):
     return body
 
 
-def test_extreme_numbers_in_well_formed_bodies_give_no_server_error(serve_app, capsys):
+def test_extreme_numbers_in_well_formed_bodies_give_no_server_error(make_live_server, capsys):
     import json
 
-    server = serve_app(min_points=1)  # a few generated points are enough to reach the encoder
+    base = make_live_server(as_served=True, min_points=1)  # a few generated points are enough to reach the encoder
     sent = {"requests": 0, "200": 0}
-    with httpx.Client(base_url=server.base, timeout=60) as http:
+    with httpx.Client(base_url=base, timeout=60) as http:
         @settings(max_examples=NUMBERS, **SETTINGS)
         @given(body=hostile_bodies())
         def probe(body):
