@@ -9,7 +9,7 @@ WEB := service/web
 # npm ci writes this file last: the libraries of the lock file are installed
 WEB_STAMP := $(WEB)/node_modules/.package-lock.json
 
-.PHONY: install web serve test lint bench clean lock
+.PHONY: install web serve test lint fuzz bench clean lock
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,11 @@ serve: $(STAMP) web
 
 test: $(STAMP) web
 	$(BIN)/python -m pytest
+
+# the long run of the probe suite: >= 5,000 schemathesis requests and 5,000 extreme-number bodies
+# against a real server, 0 5xx expected (docs/RELIABILITY.md); `make test` runs a few hundred
+fuzz: $(STAMP)
+	CADRET_FUZZ_EXAMPLES=700 CADRET_FUZZ_NUMBERS=5000 nice $(BIN)/python -m pytest -s -p no:warnings tests/service/test_reliability_fuzz.py
 
 # requirements.lock, the image's exact dependencies with hashes (Dockerfile): pyproject.toml's
 # service extra + requirements.in, for the image's Python 3.11 on x86_64 Linux; torch's CPU

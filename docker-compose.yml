@@ -64,8 +64,9 @@ services:
       retries: 3
       # the first start generates the database and builds the index before it is ready
       start_period: 15m
-    # longer than the supervisor's own drain (its processes finish their requests within
-    # 30 s, service/supervisor.py), so SIGKILL never cuts a drain short
+    # longer than a server process's stop after SIGTERM (CADRET_DRAIN_S 1 + CADRET_SHUTDOWN_GRACE_S 15
+    # + 6 s of app shutdown = 22 s; the supervisor kills at that + 2 s), so SIGKILL never cuts a
+    # drain short; docs/RELIABILITY.md, tests/service/test_reliability.py compares them
     stop_grace_period: 45s
     cpus: ${CADRET_CPUS:-2}
     mem_limit: ${CADRET_MEMORY:-4g}

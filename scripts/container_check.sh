@@ -207,7 +207,7 @@ start_service() {  # $1: label
 
 start_service cold
 if [[ $SKIP_WARM != 1 ]]; then
-    # the compose stop_grace_period: more than the supervisor's 30 s drain
+    # the compose stop_grace_period: more than a server process's 22 s stop bound (+ 2 s, the supervisor's kill)
     "${PODMAN[@]}" stop -t 45 "$name" >/dev/null
     start_service warm
     python3 "$repo/scripts/container_probe.py" same "$work/cold.json" "$work/warm.json" \

@@ -22,6 +22,8 @@ from fastapi.middleware.cors import CORSMiddleware
 
 from service.batcher import MicroBatcher, embed_batch
 from service.body_limit import BodyLimitMiddleware
+from service.body_parser import BodyParser
+from service.deadlines import DeadlineMiddleware
 from service.defaults import resolve_cad_root, resolve_checkpoint
 from service.errors import drop_fastapi_validation_error, register_error_handlers
 from service.metrics import MetricsMiddleware, ServiceMetrics
@@ -29,8 +31,10 @@ from service.rebuild import RebuildManager
 from service.request_id import HEADER as REQUEST_ID_HEADER
 from service.request_id import RequestIdMiddleware
 from service.routes import ROUTERS
+from service.routes import index as index_routes
+from service.routes import retrieve as retrieve_routes
 from service.routes.index import SNAPSHOTS_PATH
-from service.routes.retrieve import request_schemas
+from service.routes.retrieve import parse_body
 from service.routes.web import mount_web
 from service.serving_index import build_serving_index, load_serving_version
 from service.session import IndexFollower, claim_current, session_owns_current, startup_lock
@@ -76,6 +80,21 @@ class StartupState:
         return f"startup: {self.stage}"
 
 
+def clean_store(settings: Settings, jobs: RebuildManager) -> list[str]:
+    """Removes what killed processes left in the index store (``IndexStore.clean``); versions
+    that never became current only while no rebuild job runs, holding the jobs' lock so that
+    none starts meanwhile (a sibling's job may be between its save and moving CURRENT)."""
+    from index.store import IndexStore
+
+    lock = jobs.files.try_lock()
+    try:
+        removed = IndexStore(settings.index_dir).clean(orphans=lock is not None)
+    finally:
+        if lock is not None:
+            lock.close()
+    if removed:
+        log.info("index store: removed %d leftovers of killed writers: %s", len(removed), ", ".join(removed))
+    return removed
 
 
 def _startup(app: FastAPI) -> None:
@@ -94,6 +113,7 @@ def _startup(app: FastAPI) -> None:
             state.stage = "waiting for another process's startup build"
 
         with startup_lock(settings, on_wait=waiting):
+            clean_store(settings, app.state.jobs)
             adopted = session_owns_current(settings)
             serving = None
             if adopted is not None:
@@ -143,20 +163,23 @@ def _startup(app: FastAPI) -> None:
 
 class ServiceApp(FastAPI):
     """The FastAPI app with the service's own outer ASGI layers: the request id (outermost, so
-    every answer carries it), metrics (they see every response, 413s included) and the body
-    limit (snapshot uploads have their own), in front of FastAPI's own stack."""
+    every answer carries it), metrics (they see every response, 408s and 413s included), the
+    body deadline and the body limit (snapshot uploads have their own), in front of FastAPI's
+    own stack."""
 
     def build_middleware_stack(self):
         settings = self.state.settings
         stack = BodyLimitMiddleware(super().build_middleware_stack(), max_bytes=settings.max_body_bytes,
                                     per_path={SNAPSHOTS_PATH: (settings.max_snapshot_bytes,
                                                                "CADRET_MAX_SNAPSHOT_BYTES")})
+        stack = DeadlineMiddleware(stack, seconds=settings.body_timeout_s)
         return RequestIdMiddleware(MetricsMiddleware(stack, metrics=self.state.metrics, routes=self.router.routes))
 
     def openapi(self) -> dict:
         if self.openapi_schema is None:
             schema = super().openapi()  # sets self.openapi_schema
-            schema.setdefault("components", {}).setdefault("schemas", {}).update(request_schemas())
+            schema.setdefault("components", {}).setdefault("schemas", {}).update(
+                {**retrieve_routes.request_schemas(), **index_routes.request_schemas()})
             drop_fastapi_validation_error(schema)
         return self.openapi_schema
 
@@ -214,6 +237,7 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
             if follower is not None:
                 follower.stop()
             await batcher.stop()
+            app.state.body_parser.close()
             metrics.close()
             if not task.done():
                 log.info("shutting down while the startup build runs; it finishes in the background")
@@ -232,7 +256,9 @@ def create_app(settings: Settings | None = None, *, freeze_gc: bool | None = Non
     app.state.holder = IndexHolder()
     app.state.startup = StartupState()
     app.state.freeze_gc = bool(freeze_gc)
+    app.state.draining = False  # set by the server on SIGTERM (service/supervisor.py)
     app.state.jobs = RebuildManager(settings, app.state.holder, metrics)
+    app.state.body_parser = BodyParser(parse_body)
     metrics.watch_jobs(app.state.jobs.files.states)
     if settings.cors_origins:  # opt-in: without it browsers keep other origins' pages out
         app.add_middleware(

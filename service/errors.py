@@ -109,6 +109,20 @@ class LimitExceededError(ServiceError):
     code = "limit_exceeded"
 
 
+class RequestTimeoutError(ServiceError):
+    """The request body did not arrive within its deadline (service/deadlines.py)."""
+
+    status = 408
+    code = "body_timeout"
+
+
+class ShuttingDownError(ServiceError):
+    """The server process stopped (SIGTERM) before it could answer: retry elsewhere."""
+
+    status = 503
+    code = "shutting_down"
+
+
 class NotFoundError(ServiceError):
     status = 404
     code = "not_found"
@@ -178,12 +192,13 @@ ERROR_DESCRIPTIONS = {
     401: "missing or wrong bearer token",
     403: "admin endpoints disabled (CADRET_ADMIN_TOKEN not set)",
     404: "no such resource",
+    408: "request body not received within CADRET_BODY_TIMEOUT_S (service/deadlines.py, any route reading a body)",
     409: "a rebuild job is already running",
     413: "request body larger than CADRET_MAX_BODY_BYTES",
     415: "a body of a media type the route does not read (the error lists the accepted ones)",
     422: "the body is not JSON, or not a valid request (the error names the field)",
     500: "a fault of the service (logged; no internals in the body)",
-    503: "no index loaded yet (starting, building, or startup failed)",
+    503: "no index loaded yet (starting, building, or startup failed), or the process is stopping",
 }
 
 

@@ -17,11 +17,14 @@ service/session.py). One that dies before its server started (a broken configura
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import multiprocessing
 import os
 import signal
 import socket
+import struct
+import sys
 import threading
 import time
 
@@ -78,24 +81,105 @@ def _signal_started(server, started) -> None:  # pragma: no cover - child proces
         started.set()
 
 
-def server_config(log_level: str, access_log: bool):
-    """Returns the uvicorn configuration of a server process (the app built from CADRET_*)."""
+def server_config(app, settings, **options):
+    """Returns the uvicorn configuration of a server process serving ``app`` under
+    ``settings``: its header deadline (service/deadlines.py) and the grace of its shutdown
+    (the drain is ``draining_server``'s)."""
     import uvicorn
 
-    return uvicorn.Config("service.app:create_app", factory=True, log_level=log_level, access_log=access_log)
+    from service.deadlines import deadline_protocol
+
+    return uvicorn.Config(
+        app, host=settings.host, port=settings.port,
+        log_level=settings.log_level.lower(), access_log=settings.access_log,
+        http=deadline_protocol(settings.header_timeout_s),
+        timeout_graceful_shutdown=settings.shutdown_grace_s,
+        **options,
+    )
 
 
-def _serve_one(host: str, port: int, log_level: str, access_log: bool, parent: int, started) -> None:  # pragma: no cover - child
+# the app's own shutdown after its requests: the index follower's join and the encoder workers
+APP_SHUTDOWN_S = 6.0
+
+
+def stop_seconds(settings) -> float:
+    """Returns the longest a server process takes to exit after SIGTERM: the drain, the grace
+    for queued connections and requests in flight, and the app's shutdown; compose's
+    ``stop_grace_period`` is longer."""
+    return settings.drain_s + settings.shutdown_grace_s + APP_SHUTDOWN_S
+
+
+def accept_queue(sock) -> int:
+    """Returns the connections waiting in a listening TCP socket's accept queue (Linux
+    ``TCP_INFO``: ``tcpi_unacked`` of a listener, ``ss``'s Recv-Q); 0 where it cannot tell."""
+    try:
+        info = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 104)
+        return struct.unpack_from("I", info, 24)[0]  # after 8 one-byte fields and 4 u32s
+    except (OSError, AttributeError, struct.error):
+        return 0
+
+
+def draining_server(app, config):
+    """Returns a uvicorn server that stops without losing a request sent before SIGTERM.
+
+    On the signal it marks ``app`` as draining (/health/ready answers 503, so balancers move
+    away) and, for ``drain_s``, keeps accepting with every response closing its connection;
+    then it goes on accepting while its listening sockets' accept queues hold connections
+    (closing a listener resets what is queued), up to ``shutdown_grace_s``. Only then does it
+    stop listening and wait for the requests in flight, for what is left of the grace,
+    cancelling those still running after it (a stalled upload)."""
+    import uvicorn
+
+    settings = app.state.settings
+    grace = config.timeout_graceful_shutdown
+
+    class DrainingServer(uvicorn.Server):
+        async def shutdown(self, sockets=None) -> None:
+            app.state.draining = True
+            self.server_state.lame_duck = True  # connections made from now on close after one answer
+            for connection in list(self.server_state.connections):
+                connection.retire(within=settings.drain_s / 2)
+            await asyncio.sleep(settings.drain_s)
+            listeners = [sock for server in self.servers for sock in (server.sockets or ())]
+            start = time.monotonic()
+            while any(accept_queue(sock) for sock in listeners) and time.monotonic() - start < grace:
+                await asyncio.sleep(0.01)
+            self.config.timeout_graceful_shutdown = max(0.1, grace - (time.monotonic() - start))
+            await super().shutdown(sockets)
+
+    return DrainingServer(config)
+
+
+def _exit_after_stop() -> None:
+    # uvicorn raises the signal it stopped for once more after its shutdown: exit 0 then, as
+    # the supervisor does, instead of dying of the default SIGTERM action
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+
+
+def serve(settings) -> None:
+    """Runs `cadret serve` with one process until SIGTERM / SIGINT."""
+    from service.app import create_app
+
+    app = create_app(settings, freeze_gc=True)
+    _exit_after_stop()
+    draining_server(app, server_config(app, settings)).run()
+
+
+def _serve_one(host: str, port: int, parent: int, started) -> None:  # pragma: no cover - child
     """One server process: its own socket, the app built from the CADRET_* environment."""
-    import uvicorn
+    from service.app import create_app
+    from service.settings import Settings
 
     # its own process group: a terminal's Ctrl+C reaches only the supervisor, which then
     # stops each process once (a second signal would make uvicorn drop open connections)
     os.setpgid(0, 0)
     threading.Thread(target=_follow_parent, args=(parent,), daemon=True).start()
     sock = reuseport_socket(host, port)
-    server = uvicorn.Server(server_config(log_level, access_log))
+    settings = Settings()
+    app = create_app(settings, freeze_gc=True)
+    server = draining_server(app, server_config(app, settings))
     threading.Thread(target=_signal_started, args=(server, started), daemon=True).start()
+    _exit_after_stop()
     server.run(sockets=[sock])
 
 
@@ -112,12 +196,12 @@ class Supervisor:
     """Starts ``processes`` server processes, restarts those that die, stops them on
     SIGTERM / SIGINT (each finishes its requests: uvicorn's graceful shutdown)."""
 
-    def __init__(self, processes: int, host: str, port: int, log_level: str = "info",
-                 max_restarts: int = 5, stop_timeout: float = 30.0, access_log: bool = False) -> None:
+    def __init__(self, processes: int, host: str, port: int, max_restarts: int = 5,
+                 stop_timeout: float = 30.0) -> None:
         if processes < 1:
             raise ValueError(f"`processes` must be >= 1, got {processes}")
         self.processes = processes
-        self.host, self.port, self.log_level, self.access_log = host, port, log_level, access_log
+        self.host, self.port = host, port
         self.max_restarts = max_restarts
         self._restarts: list[float] = []  # times of recent restarts
         self.stop_timeout = stop_timeout
@@ -128,7 +212,7 @@ class Supervisor:
     def _start_one(self):
         started = self._ctx.Event()  # set by the process once its server accepts connections
         proc = self._ctx.Process(target=_serve_one, name="cadret-server", daemon=False,
-                                 args=(self.host, self.port, self.log_level, self.access_log, os.getpid(), started))
+                                 args=(self.host, self.port, os.getpid(), started))
         proc.start()
         return proc, started
 

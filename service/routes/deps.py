@@ -1,18 +1,22 @@
-"""What the routes share: the settings and live snapshot dependencies, admin authentication,
-and the path policy of admin requests."""
+"""What the routes share: the settings and live snapshot dependencies, the parse of JSON bodies
+the routes read themselves, admin authentication, and the path policy of admin requests."""
 
 from __future__ import annotations
 
 import hmac
+import json
 from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, Header, Request
+from pydantic import BaseModel, ValidationError
 
 from service.errors import (
     AdminDisabledError,
     ForbiddenPathError,
     InvalidInputError,
+    InvalidRequestError,
+    MalformedJsonError,
     NotReadyError,
     UnauthorizedError,
 )
@@ -45,6 +49,38 @@ async def get_serving(request: Request) -> ServingIndex:
     return current_serving(request.app)
 
 
+def parse_json(raw: bytes, model: type[BaseModel], field: str = "body") -> BaseModel:
+    """Returns ``model`` validated from a raw JSON body (whatever its content-type; ``field``:
+    what JSON errors name, a multipart body's part): the routes that read their bodies
+    themselves (after authentication, off the event loop, or from a multipart part).
+
+    pydantic-core parses and validates in one pass. JSON it rejects goes through Python's json
+    module once more: what that parses (NaN literals, say) is validated as FastAPI would, and
+    what it cannot parse is a MalformedJsonError naming the character.
+
+    Raises:
+        MalformedJsonError: not JSON. InvalidRequestError: not a ``model`` (names the field).
+    """
+    try:
+        return model.model_validate_json(raw)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        if not any(e.get("type") == "json_invalid" for e in errors):
+            raise InvalidRequestError(errors) from None
+    try:
+        data = json.loads(raw)
+    except UnicodeDecodeError:
+        raise MalformedJsonError(None, "not UTF-8 text", field) from None
+    except json.JSONDecodeError as exc:
+        raise MalformedJsonError(exc.pos, exc.msg, field) from None
+    except RecursionError:
+        raise MalformedJsonError(None, "nested too deeply", field) from None
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise InvalidRequestError(exc.errors(include_url=False)) from None
+
+
 def is_admin(settings: Settings, authorization: str | None) -> bool:
     """Whether ``authorization`` carries the admin token (admin enabled and the token right)."""
     try:
@@ -70,7 +106,7 @@ def allowed_path(settings: Settings, raw: str, field: str, also: tuple[Path, ...
     one of ``also``); ForbiddenPathError otherwise, InvalidInputError when it is no folder."""
     try:
         path = Path(raw).expanduser().resolve()
-    except (ValueError, OSError) as exc:  # an embedded NUL, a component over the name limit
+    except (ValueError, OSError, RuntimeError) as exc:  # a NUL, a component over the name limit, ~nosuchuser
         raise InvalidInputError(f"{field} is not a usable path ({exc})", field) from None
     roots = [Path(r).expanduser().resolve() for r in settings.allowed_roots] + [
         p.resolve() for p in also

@@ -22,10 +22,13 @@ async def live() -> dict:
     "/health/ready",
     summary="ready once an index is loaded (503 before)",
     response_model=ReadyInfo,
-    responses=error_responses(503),
+    responses=error_responses(503, descriptions={
+        503: "no index yet (starting, building, or startup failed), or stopping (draining after SIGTERM)"}),
 )
 async def ready(request: Request) -> JSONResponse:
     current = request.app.state.holder.current
+    if request.app.state.draining:  # stopping: balancers should send elsewhere
+        return error_json(503, "draining", "the process is stopping (SIGTERM): it finishes its requests")
     if current is None:
         return error_json(503, "not_ready", request.app.state.startup.describe())
     return JSONResponse(

@@ -24,7 +24,14 @@ from service.errors import (
     error_responses,
 )
 from service.request_id import current_request_id
-from service.routes.deps import AdminDep, ServingDep, SettingsDep, allowed_path, is_admin
+from service.routes.deps import (
+    AdminDep,
+    ServingDep,
+    SettingsDep,
+    allowed_path,
+    is_admin,
+    parse_json,
+)
 from service.schemas import (
     IndexInfo,
     JobInfo,
@@ -87,9 +94,14 @@ async def index_info(serving: ServingDep, settings: SettingsDep,
         403: "admin disabled (CADRET_ADMIN_TOKEN not set), or a folder outside CADRET_ALLOWED_ROOTS",
         422: "the body is not JSON or not a RebuildRequest, or a folder that does not exist",
         503: "the service is still starting, or has no CAD folder and checkpoint yet"}),
+    openapi_extra={"requestBody": {"required": False, "content": {
+        "application/json": {"schema": {"$ref": "#/components/schemas/RebuildRequest"}}}}},
 )
-async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest | None = None) -> JSONResponse:
-    body = body or RebuildRequest()
+async def rebuild(request: Request, settings: SettingsDep) -> JSONResponse:
+    """Starts a rebuild job; the body (optional) is a RebuildRequest, read here after the
+    token is checked, so a client without it learns nothing from the body's errors."""
+    raw = await request.body()
+    body = parse_json(raw, RebuildRequest) if raw.strip() else RebuildRequest()
     startup = request.app.state.startup
     if not startup.finished.is_set():
         # the startup build would swap its own index in after this job's: refuse, do not lose it
@@ -108,6 +120,12 @@ async def rebuild(request: Request, settings: SettingsDep, body: RebuildRequest 
         raise NotReadyError("the service has not resolved its CAD folder and checkpoint yet")
     job = request.app.state.jobs.start(cad_root, checkpoint, body.index_type or settings.index_type)
     return JSONResponse(job.to_json(), status_code=202, headers={"Location": f"/index/jobs/{job.id}"})
+
+
+def request_schemas() -> dict[str, dict]:
+    """Returns the JSON schema of RebuildRequest for the OpenAPI document's components (the
+    rebuild route reads its body itself, after the token check, so FastAPI does not add it)."""
+    return {RebuildRequest.__name__: RebuildRequest.model_json_schema(ref_template="#/components/schemas/{model}")}
 
 
 @router.get(

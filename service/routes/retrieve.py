@@ -8,23 +8,15 @@ with file parts (service/bodies.py).
 
 from __future__ import annotations
 
-import asyncio
 import gc
-import json
 import logging
 
 from fastapi import APIRouter, Request, Response
-from pydantic import ValidationError
 from pydantic_core import to_json
 
 from service import bodies, query
-from service.errors import (
-    InvalidInputError,
-    InvalidRequestError,
-    MalformedJsonError,
-    error_responses,
-)
-from service.routes.deps import current_serving
+from service.errors import InvalidInputError, error_responses
+from service.routes.deps import current_serving, parse_json
 from service.schemas import RetrieveRequest, RetrieveResponse, SceneRequest
 from service.settings import Settings
 
@@ -46,6 +38,8 @@ def parse_request(raw: bytes, field: str = "body", model: type[RetrieveRequest] 
     point; the collections those allocations trigger would otherwise walk every live object of
     the process many times over (measured: docs/benchmarks/service.md).
 
+    The parse is ``parse_json``'s (service/routes/deps.py, shared with the rebuild route).
+
     Raises:
         MalformedJsonError: not JSON. InvalidRequestError: not a request (names the field).
     """
@@ -59,24 +53,7 @@ def parse_request(raw: bytes, field: str = "body", model: type[RetrieveRequest] 
 
 
 def _parse(raw: bytes, field: str, model: type[RetrieveRequest]) -> RetrieveRequest:
-    try:
-        return model.model_validate_json(raw)
-    except ValidationError as exc:
-        errors = exc.errors(include_url=False)
-        if not any(e.get("type") == "json_invalid" for e in errors):
-            raise InvalidRequestError(errors) from None
-    try:
-        data = json.loads(raw)
-    except UnicodeDecodeError:
-        raise MalformedJsonError(None, "not UTF-8 text", field) from None
-    except json.JSONDecodeError as exc:
-        raise MalformedJsonError(exc.pos, exc.msg, field) from None
-    except RecursionError:
-        raise MalformedJsonError(None, "nested too deeply", field) from None
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise InvalidRequestError(exc.errors(include_url=False)) from None
+    return parse_json(raw, model, field)
 
 
 def parse_body(raw: bytes, files: dict[str, bytes] | None,
@@ -97,12 +74,12 @@ async def read_request(request: Request, model: type[RetrieveRequest] = Retrieve
         raw, files = await bodies.read_multipart(request, request.app.state.settings.max_body_bytes)
     else:
         raw, files = await request.body(), None
-    # a large body (points as a JSON list) takes most of a second to parse: off the loop; the
-    # parse still holds the GIL while it builds the lists (docs/benchmarks/service.md, F7)
+    # a large body (points as a JSON list) takes most of a second to parse: in the worker
+    # process of service/body_parser.py, as a thread's GIL would not leave the loop free (F7)
     size = len(raw) + sum(len(f) for f in (files or {}).values())
     if size < PAUSE_GC_FROM_BYTES:
         return parse_body(raw, files, model)
-    return await asyncio.to_thread(parse_body, raw, files, model)
+    return await request.app.state.body_parser(raw, files, model)
 
 
 async def run(app, request: RetrieveRequest, serving=None) -> dict:

@@ -121,11 +121,13 @@ def free_port() -> int:
 @pytest.fixture
 def make_live_server(make_settings):
     """Returns a factory of real uvicorn servers (`running_server`), each on a free port; a call
-    (settings overrides as keywords) returns its base URL once ``/health/ready`` answers 200."""
+    (settings overrides as keywords; ``as_served=True``: configured as `cadret serve`) returns
+    its base URL once ``/health/ready`` answers 200."""
     from contextlib import ExitStack
 
     with ExitStack() as stack:
-        yield lambda **overrides: stack.enter_context(running_server(make_settings(**overrides)))
+        yield lambda as_served=False, **overrides: stack.enter_context(
+            running_server(make_settings(**overrides), as_served=as_served))
 
 
 # ---------------------------------------------------------------- request helpers
@@ -152,16 +154,26 @@ def voxel_center_points(occupancy: np.ndarray, extents, rotation, center) -> np.
 
 
 @contextmanager
-def running_server(settings, timeout: float = 60.0):
+def running_server(settings, timeout: float = 60.0, as_served: bool = False):
     """Runs the app of ``settings`` under a real uvicorn server in a thread, on a free port;
-    yields its base URL once /health/ready answers 200, and stops it on exit."""
+    yields its base URL once /health/ready answers 200, and stops it on exit.
+
+    ``as_served``: the server `cadret serve` runs in each process (service.supervisor: the
+    header deadline's protocol, the drain and grace of its shutdown) instead of a plain one;
+    off by default, as its stop drains for CADRET_DRAIN_S first."""
     import httpx
     import uvicorn
 
     from service.app import create_app
+    from service.supervisor import draining_server, server_config
 
     port = free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
+    app = create_app(settings)
+    if as_served:
+        served = settings.model_copy(update={"host": "127.0.0.1", "port": port, "log_level": "warning"})
+        server = draining_server(app, server_config(app, served))
+    else:
+        server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     base = f"http://127.0.0.1:{port}"
@@ -180,7 +192,7 @@ def running_server(settings, timeout: float = 60.0):
         yield base
     finally:
         server.should_exit = True
-        thread.join(10)
+        thread.join(30 if as_served else 10)
 
 
 @pytest.fixture(scope="session")
@@ -190,7 +202,7 @@ def helpers():
 
     return SimpleNamespace(
         cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points,
-        running_server=running_server,
+        free_port=free_port, running_server=running_server,
     )
 
 

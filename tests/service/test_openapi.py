@@ -20,6 +20,9 @@ from pydantic import BaseModel
 TOKEN = "openapi-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 MAX_BODY = 64 * 1024
+# service/deadlines.py answers these in front of routing, on any operation whose body stalls (408) or that the
+# shutdown grace cuts (503 shutting_down): connection-level, not per route (docs/API.md), tested in test_reliability.py
+MIDDLEWARE_STATUSES = {408}
 
 
 def _models() -> dict[str, type[BaseModel]]:
@@ -229,7 +232,9 @@ def test_every_error_status_answered_is_declared(make_client, admin_client, doc,
 
     problems = []
     for path, method, operation in _operations(doc):
-        answered, declared = answers.seen.get((path, method), set()), _declared(operation)
+        answered = answers.seen.get((path, method), set()) - MIDDLEWARE_STATUSES
+        declared = _declared(operation)
+        assert not declared & MIDDLEWARE_STATUSES, f"{method.upper()} {path} declares a middleware status"
         if answered - declared:
             problems.append(f"{method.upper()} {path} answers {sorted(answered - declared)}, undeclared")
         if declared - answered - {500}:
