@@ -78,7 +78,7 @@ def curves_figure(history: Mapping[str, list], record: Mapping | None = None):
     axes[1].set_xlabel("epoch")
     axes[1].set_ylabel("accuracy")
     for ax in axes:  # steps and epochs are counts: no 2.25 epochs
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     fig.tight_layout()
     return fig
 
