@@ -135,8 +135,6 @@ def _startup(app: FastAPI) -> None:
                 serving = built.serving
                 state.built = built.built
                 claim_current(settings)
-        app.state.holder.swap(serving)
-        app.state.metrics.set_index(serving.version, serving.index.size, serving.index.index_type, serving.trained)
         if app.state.freeze_gc:
             # what start-up made (modules, torch, the index) stays for the process's life: out
             # of the collector's reach, full collections stop the event loop far less
@@ -145,6 +143,10 @@ def _startup(app: FastAPI) -> None:
             gc.freeze()
         state.seconds = time.perf_counter() - start
         state.stage = "ready"
+        app.state.holder.swap(serving)
+        # finished at the swap: an index seen live (/health/ready, /metrics) also takes admin calls
+        state.finished.set()
+        app.state.metrics.set_index(serving.version, serving.index.size, serving.index.index_type, serving.trained)
         log.info(
             "ready in %.2f s: index %s, %d CADs, %s, checkpoint %s (%s)",
             state.seconds,
