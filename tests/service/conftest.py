@@ -195,6 +195,18 @@ def running_server(settings, timeout: float = 60.0, as_served: bool = False):
         thread.join(30 if as_served else 10)
 
 
+def wait_until(predicate, timeout: float = 60.0, what: str = "condition"):
+    """Returns ``predicate()``'s first truthy value, polled every 50 ms; AssertionError after
+    ``timeout`` seconds naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """The request helpers above, as a fixture (test modules cannot import conftest)."""
@@ -202,7 +214,7 @@ def helpers():
 
     return SimpleNamespace(
         cad_voxels=cad_voxels, packed_object=packed_object, voxel_center_points=voxel_center_points,
-        free_port=free_port, running_server=running_server,
+        free_port=free_port, running_server=running_server, wait_until=wait_until,
     )
 
 

@@ -26,18 +26,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.mark.slow
-def test_rebuild_through_one_replica_reaches_the_other(cad_db, cad_db_b, checkpoint_dir, warm_cache, tmp_path):
+def test_rebuild_through_one_replica_reaches_the_other(cad_db, cad_db_b, checkpoint_dir, warm_cache, tmp_path,
+                                                       helpers):
     shared = tmp_path / "shared-index"
     shutil.copytree(warm_cache / "index", shared)  # the store both replicas mount
     procs, logs, ports = [], [], []
@@ -67,7 +58,7 @@ def test_rebuild_through_one_replica_reaches_the_other(cad_db, cad_db_b, checkpo
                 return False
 
         for url in (a, b):
-            _wait(lambda url=url: ready(url), 180, f"{url} ready")
+            helpers.wait_until(lambda url=url: ready(url), 180, f"{url} ready")
         first = http.get(a + "/index").json()["version"]
         assert http.get(b + "/index").json()["version"] == first  # one store, one version
 
@@ -79,11 +70,11 @@ def test_rebuild_through_one_replica_reaches_the_other(cad_db, cad_db_b, checkpo
             j = http.get(f"{a}/index/jobs/{job.json()['id']}", headers=auth).json()
             return j if j["status"] in ("succeeded", "failed") else None
 
-        done = _wait(finished, 180, "the rebuild")
+        done = helpers.wait_until(finished, 180, "the rebuild")
         assert done["status"] == "succeeded", done
         moved = time.monotonic()
         assert (shared / "CURRENT").read_text().strip() == done["version"]
-        _wait(lambda: http.get(b + "/index").json()["version"] == done["version"], 60, "b to follow")
+        helpers.wait_until(lambda: http.get(b + "/index").json()["version"] == done["version"], 60, "b to follow")
         followed = time.monotonic() - moved
         info = http.get(b + "/index").json()
         assert info["count"] == 40 and info["version"] != first
