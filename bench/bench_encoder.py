@@ -10,8 +10,9 @@ shared machine slows them alike and the ratio stays meaningful.
 
 ``--serving`` times the shipped checkpoint's three forms through ``embed_numpy`` at batches
 1, 2, 4, 8, 16 and 64 instead: eager, frozen (``FrozenEncoder(optimize=False)``) and frozen
-+ ``optimize_for_inference`` (what the service runs), interleaved the same way, and prints
-the median microseconds per object and the frozen / optimised ratio per batch. The service
++ ``optimize_for_inference`` (the float32 service encoder), and on a CPU with native bfloat16
+the bfloat16 graph (what ``CADRET_QUERY_PRECISION=auto`` serves there), interleaved the same
+way, and prints the median microseconds per object and the ratios per batch. The service
 runs 1 torch thread per process (``--threads 1``).
 """
 
@@ -87,13 +88,15 @@ def main() -> int:
 def serving(rounds: int) -> int:
     """The --serving comparison: median us per object of each serving form, per batch size."""
     from model.checkpoint import load_checkpoint
-    from model.encoder import FrozenEncoder, embed_numpy
+    from model.encoder import FrozenEncoder, cpu_bfloat16_supported, embed_numpy
     from service.defaults import resolve_checkpoint
     from service.settings import Settings
 
     eager = load_checkpoint(resolve_checkpoint(Settings())).encoder.eval()
     forms = {"eager": eager, "frozen": FrozenEncoder(eager, optimize=False),
              "frozen+optimised": FrozenEncoder(eager)}
+    if cpu_bfloat16_supported():  # the query encoder of CADRET_QUERY_PRECISION=auto on such CPUs
+        forms["bfloat16"] = FrozenEncoder(eager, bfloat16=True)
     rng = np.random.default_rng(0)
     grids = rng.random((64, 32, 32, 32)) < 0.08  # ~ the occupancy of a CAD's surface grid
     scale = np.full((64, 3), 3 ** -0.5, dtype=np.float32)
@@ -112,11 +115,14 @@ def serving(rounds: int) -> int:
                 times[(name, batch)].append((time.perf_counter() - start) / (calls * batch))
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, rounds {rounds}, "
           f"shipped checkpoint ({eager.config.arch}); median us per object")
-    print(f"{'batch':>6}" + "".join(f"{name:>18}" for name in forms) + f"{'frozen / optimised':>20}")
+    bf16 = "bfloat16" in forms
+    print(f"{'batch':>6}" + "".join(f"{name:>18}" for name in forms) + f"{'frozen / optimised':>20}"
+          + (f"{'optimised / bfloat16':>22}" if bf16 else ""))
     for batch in batches:
         us = {name: 1e6 * statistics.median(times[(name, batch)]) for name in forms}
         print(f"{batch:>6}" + "".join(f"{us[name]:>18.0f}" for name in forms)
-              + f"{us['frozen'] / us['frozen+optimised']:>19.2f}x")
+              + f"{us['frozen'] / us['frozen+optimised']:>19.2f}x"
+              + (f"{us['frozen+optimised'] / us['bfloat16']:>21.2f}x" if bf16 else ""))
     # embed_numpy's input conversion: the bool grids read as uint8 (the same bytes)
     conversions = {"bool": lambda g: torch.from_numpy(g).to(torch.float32),
                    "uint8": lambda g: torch.from_numpy(g.view(np.uint8)).to(torch.float32)}

@@ -65,6 +65,9 @@ def main() -> int:
     p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
+                   help="the queries' encoder as the service runs it (service.serving_index.query_encoder); "
+                   "the CADs stay float32, as the index build embeds them")
     args = p.parse_args()
 
     import torch
@@ -87,7 +90,10 @@ def main() -> int:
     occ, scl = bench.query_occupancy, bench.query_scale
     grids = np.stack([[turn_grid(g, k) for k in range(4)] for g in occ])  # (Q, 4, R, R, R)
     scales = np.stack([[turn_scale(s, k) for k in range(4)] for s in scl]).astype(np.float32)
-    emb = embed_numpy(encoder, grids.reshape(-1, *occ.shape[1:]), scales.reshape(-1, 3),
+    from service.serving_index import query_encoder
+
+    queries = encoder if args.query_precision == "float32" else query_encoder(encoder, args.query_precision)
+    emb = embed_numpy(queries, grids.reshape(-1, *occ.shape[1:]), scales.reshape(-1, 3),
                       batch_size=64, device="cpu").reshape(len(occ), 4, -1)
     all_cos = np.einsum("qhe,ce->qhc", emb, index.embeddings)  # (Q, 4, C)
     gt_sets = [set(g) for g in bench.ground_truth]

@@ -41,7 +41,8 @@ def register(subparsers) -> None:
                    help="continue the run saved in this checkpoint folder exactly (its training_state.pt); "
                    "give the same data and training options, only --epochs/--max-steps/--val-every/--threads/--device may change")
     t.add_argument("--proxy-cache", type=Path, default=None, help="proxy cache (default <scans>/proxy)")
-    t.add_argument("--arch", choices=("fast", "paper"), default="fast", help="encoder architecture")
+    t.add_argument("--arch", choices=("fast", "wide", "paper"), default="fast",
+                   help="encoder architecture (wide: the fast network with 1.5x the channels)")
     t.add_argument("--epochs", type=int, default=10)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--k", type=int, default=5)
@@ -62,6 +63,15 @@ def register(subparsers) -> None:
     t.add_argument("--bank-every", type=int, default=0,
                    help="whole-database targets through a memory bank of CAD embeddings refreshed every N steps (0: in-batch, the paper)")
     t.add_argument("--bank-samples", type=int, default=100, help="perturbed top-k samples over the bank")
+    t.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
+                   help="learning rate: constant (the paper) or a cosine decay to 0 over the run")
+    t.add_argument("--warmup", type=int, default=0, help="steps of linear learning-rate warm-up")
+    t.add_argument("--flip", type=float, default=0.0,
+                   help="probability per batch of mirroring its scans and CADs in X (the front kept)")
+    t.add_argument("--partial", type=float, default=0.0,
+                   help="probability per training scan of losing its back or bottom (a wall, the floor)")
+    t.add_argument("--temperature", type=float, default=0.05, help="listwise: the student's softmax temperature")
+    t.add_argument("--target-temperature", type=float, default=0.02, help="listwise: the proxy's softmax temperature")
     t.set_defaults(func=run_train)
 
 
@@ -153,7 +163,9 @@ def run_train(args) -> int:
         lr=args.lr, epochs=args.epochs, max_shift=args.max_shift, seed=args.seed,
         device=args.device, val_every=args.val_every, objective=args.objective, threads=args.threads,
         neighbours=args.neighbours, max_steps=args.max_steps, thin=args.thin,
-        bank_every=args.bank_every, bank_samples=args.bank_samples,
+        bank_every=args.bank_every, bank_samples=args.bank_samples, schedule=args.schedule,
+        warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
+        target_temperature=args.target_temperature,
     )
     if args.out is None and args.resume is None:
         raise SystemExit("cadret train: give --out (or --resume DIR to continue a run in DIR)")

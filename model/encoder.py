@@ -12,6 +12,7 @@ configurations of the same module:
   channels, the residual blocks moved to the coarse 8^3 and 4^3 grids (one each), where a
   3x3x3 convolution costs 8x and 64x less than at 16^3. About 0.07 G multiply-adds per
   object; see ``docs/benchmarks/model.md`` for the measured throughput.
+- ``"wide"``: the fast network with 1.5x the channels (24 / 48 / 96), for the capacity A/B.
 
 Grids are ``[x, y, z]`` in the box frame (docs/ARCHITECTURE.md); the scale vector is the
 unit-norm box extents, so the network sees proportions through ``scale`` only.
@@ -19,6 +20,7 @@ unit-norm box extents, so the network sees proportions through ``scale`` only.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -29,7 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ARCHS", "EncoderConfig", "Encoder", "FrozenEncoder", "embed_numpy"]
+__all__ = ["ARCHS", "EncoderConfig", "Encoder", "FrozenEncoder", "cpu_bfloat16_supported", "embed_numpy"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,11 @@ ARCHS: dict[str, _Arch] = {
     "fast": _Arch(
         input_norm=False,
         stages=(_Stage(16, 4, 2, 1, 0), _Stage(32, 4, 2, 1, 1), _Stage(64, 4, 2, 1, 1)),
+    ),
+    # the fast network with 1.5x the channels (~2.2x its multiply-adds): issue #19's capacity arm
+    "wide": _Arch(
+        input_norm=False,
+        stages=(_Stage(24, 4, 2, 1, 0), _Stage(48, 4, 2, 1, 1), _Stage(96, 4, 2, 1, 1)),
     ),
 }
 
@@ -237,25 +244,38 @@ class FrozenEncoder:
             keeps the plain frozen graph (for comparison: bench/bench_encoder.py --serving).
         half: on CUDA, run the graph in float16 (``encoder`` is converted to half, so pass a
             copy); inputs and embeddings stay float32 at the graph's boundary.
+        bfloat16: run the graph in bfloat16 (on a copy of ``encoder``), inputs and embeddings
+            float32 at the boundary; on CPU only where oneDNN has native bfloat16 kernels
+            (``cpu_bfloat16_supported``), where it is ~1.4x faster at small batches
+            (docs/benchmarks/model.md) and its embeddings keep a cosine >= 0.9999 with the
+            float32 ones (tests/model/test_encoder.py).
     """
 
-    def __init__(self, encoder: Encoder, optimize: bool = True, half: bool = False) -> None:
+    def __init__(self, encoder: Encoder, optimize: bool = True, half: bool = False,
+                 bfloat16: bool = False) -> None:
         if not isinstance(encoder, Encoder):
             raise ValueError(f"`encoder` must be an Encoder, got {type(encoder).__name__}")
         if encoder.training:
             raise ValueError("`encoder` must be in eval mode (call .eval()) to be frozen")
         self.config = encoder.config
         self.device = next(encoder.parameters()).device
+        if half and bfloat16:
+            raise ValueError("`half` and `bfloat16` exclude each other")
         if half and self.device.type != "cuda":
             raise ValueError(f"`half` needs an encoder on CUDA, this one is on {self.device}")
+        if bfloat16 and self.device.type == "cpu" and not cpu_bfloat16_supported():
+            raise ValueError("`bfloat16` on this CPU has no native oneDNN kernels (AVX512-BF16 / AMX)")
         self.half = bool(half)
+        self.bfloat16 = bool(bfloat16)
+        dtype = torch.float16 if half else torch.bfloat16 if bfloat16 else None
         r = encoder.config.resolution
         example = (
             torch.zeros(2, 1, r, r, r, device=self.device),
             torch.full((2, encoder.config.scale_dim), 0.5, device=self.device),
         )
         with torch.no_grad():
-            module = _Unchecked(encoder.half() if half else encoder, half).eval()
+            net = encoder.half() if half else copy.deepcopy(encoder).to(torch.bfloat16) if bfloat16 else encoder
+            module = _Unchecked(net, dtype).eval()
             traced = torch.jit.trace(module, example, check_trace=False)
             graph = torch.jit.freeze(traced)
             if optimize and self.device.type == "cpu" and torch.backends.mkldnn.is_available():
@@ -274,17 +294,25 @@ class FrozenEncoder:
 
 
 class _Unchecked(nn.Module):
-    """``Encoder._embed`` as a module's forward, for tracing (``half``: float16 inside)."""
+    """``Encoder._embed`` as a module's forward, for tracing (``dtype``: float16 or bfloat16
+    inside, float32 at the boundary)."""
 
-    def __init__(self, encoder: Encoder, half: bool = False) -> None:
+    def __init__(self, encoder: Encoder, dtype: torch.dtype | None = None) -> None:
         super().__init__()
         self.encoder = encoder
-        self.half = half
+        self.dtype = dtype
 
     def forward(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        if self.half:
-            return self.encoder._embed(x.half(), scale.half()).float()
+        if self.dtype is not None:
+            # unit length again in float32: a bfloat16 norm is off by ~1e-3, which a cosine
+            # (a dot product with the float32 index embeddings) would carry
+            return F.normalize(self.encoder._embed(x.to(self.dtype), scale.to(self.dtype)).float(), dim=1)
         return self.encoder._embed(x, scale)
+
+
+def cpu_bfloat16_supported() -> bool:
+    """Whether oneDNN runs bfloat16 convolutions natively on this CPU (AVX512-BF16 or AMX)."""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
 
 def embed_numpy(

@@ -56,6 +56,14 @@ class TrainConfig:
             target is the scan's whole P row. 0: in-batch targets (the paper).
         bank_samples: perturbed top-k samples per scan over the bank (the (B, n, C) noise is
             what costs: 100 keeps it at ~40 MB for B = 64).
+        schedule: "constant" (the paper) or "cosine": the rate decays to 0 over the run
+            (``learning_rate``); warmup: steps of linear warm-up first (0: none).
+        flip: probability per batch of mirroring every grid of it, scans and CADs alike, in X
+            (``random_flip``: the front and the up axis stay, and a mirrored scan still matches
+            its mirrored CADs); 0: off.
+        partial: probability per training scan of losing its back or its bottom, as against a
+            wall or on the floor (``random_partial``); 0: off.
+        temperature, target_temperature: the listwise objective's (``ListwiseObjective``).
     """
 
     batch_size: int = 64
@@ -75,16 +83,29 @@ class TrainConfig:
     thin: float = 0.0
     bank_every: int = 0
     bank_samples: int = 100
+    schedule: str = "constant"
+    warmup: int = 0
+    flip: float = 0.0
+    partial: float = 0.0
+    temperature: float = 0.05
+    target_temperature: float = 0.02
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
-                          ("max_shift", 0), ("val_every", 1), ("bank_every", 0), ("bank_samples", 2)):
+                          ("max_shift", 0), ("val_every", 1), ("bank_every", 0), ("bank_samples", 2),
+                          ("warmup", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
         if self.k > self.batch_size:
             raise ValueError(f"TrainConfig.k ({self.k}) must be <= batch_size ({self.batch_size})")
-        for name in ("sigma", "lr"):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"TrainConfig.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        for name in ("flip", "partial"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+                raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
+        for name in ("sigma", "lr", "temperature", "target_temperature"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"TrainConfig.{name} must be finite and > 0, got {value!r}")
@@ -110,6 +131,47 @@ class TrainResult:
 
 # settings a resumed run may change: how long it runs and where, not what it learns
 RESUMABLE_CHANGES = ("epochs", "max_steps", "val_every", "threads", "device")
+
+SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate(config: TrainConfig, step: int, total: int) -> float:
+    """The rate of optimiser step ``step`` (0-based) of ``total``: ``config.lr`` after a linear
+    warm-up of ``config.warmup`` steps, constant or decaying along a half cosine to 0 at ``total``."""
+    if step < config.warmup:
+        return config.lr * (step + 1) / config.warmup
+    if config.schedule == "cosine":
+        t = min(1.0, (step - config.warmup) / max(1, total - config.warmup))
+        return config.lr * 0.5 * (1.0 + math.cos(math.pi * t))
+    return config.lr
+
+
+def random_flip(grids: torch.Tensor, rng: np.random.Generator, p: float) -> torch.Tensor:
+    """Returns the batch's grids (B, R, R, R), all mirrored in X with probability ``p`` (one
+    draw per batch, so scans and their CADs stay alike); ``p`` 0 draws nothing from ``rng``."""
+    if not p:
+        return grids
+    return torch.flip(grids, dims=(1,)) if rng.random() < p else grids
+
+
+def random_partial(grids: torch.Tensor, rng: np.random.Generator, p: float, deepest: float = 0.4) -> torch.Tensor:
+    """Returns the scan grids (B, R, R, R) where each, with probability ``p``, lost its back (the
+    +Z end: the front is -Z) or its bottom (the -Y end), a slab of 10% to ``deepest`` of the
+    grid: a scan against a wall or on the floor. A grid the cut would empty stays whole; ``p``
+    0 draws nothing from ``rng``."""
+    if not p:
+        return grids
+    b, r = grids.shape[0], grids.shape[1]
+    picked, back, depth = rng.random(b) < p, rng.random(b) < 0.5, rng.uniform(0.1, deepest, b)
+    out = grids.clone()
+    for i in np.flatnonzero(picked):
+        cut = max(1, int(round(depth[i] * r)))
+        if back[i]:
+            out[i, :, :, r - cut:] = 0
+        else:
+            out[i, :, :cut, :] = 0
+    empty = out.flatten(1).sum(1) == 0
+    return torch.where(empty[:, None, None, None], grids, out)
 
 
 def shift_grids(grids: torch.Tensor, shift: tuple[int, int, int]) -> torch.Tensor:
@@ -232,7 +294,11 @@ def _positives(similarity: np.ndarray, neighbours: int) -> np.ndarray:
 def _check_resume(config: TrainConfig, state: dict) -> None:
     saved = state["train_config"]
     now = dataclasses.asdict(config)
-    changed = sorted(k for k in now if k not in RESUMABLE_CHANGES and saved.get(k) != now[k])
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}  # keys older runs lack
+    # a decaying rate spans the run: its length is then part of what it learns
+    free = RESUMABLE_CHANGES if config.schedule == "constant" else tuple(
+        k for k in RESUMABLE_CHANGES if k not in ("epochs", "max_steps"))
+    changed = sorted(k for k in now if k not in free and saved.get(k, defaults[k]) != now[k])
     if changed:
         raise ValueError("a resumed run must train as the saved one did; changed: "
                          + ", ".join(f"{k} ({saved.get(k)!r} -> {now[k]!r})" for k in changed))
@@ -272,7 +338,11 @@ def train(
     scans = _check_training_scans(scans)
     if not isinstance(database, CadDatabase):
         raise TypeError(f"`database` must be model.data.CadDatabase, got {type(database).__name__}")
-    objective = objective or make_objective(config.objective, config.k, config.sigma, config.num_samples)
+    if objective is None:
+        objective = make_objective(config.objective, config.k, config.sigma, config.num_samples)
+        if isinstance(objective, ListwiseObjective):
+            objective = dataclasses.replace(objective, temperature=config.temperature,
+                                            target_temperature=config.target_temperature)
     if config.bank_every:
         if not isinstance(objective, TopKObjective | ListwiseObjective):
             raise ValueError("`bank_every` needs the top-k or the listwise objective")
@@ -364,10 +434,16 @@ def train(
             rows = order[b * config.batch_size : (b + 1) * config.batch_size]  # (B,)
             grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
                                          dedupe=bool(config.bank_every))
+            n_scans = batch.proxy.shape[0]
+            if config.partial:  # the scans only: a CAD is whole
+                grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
+            grids = random_flip(grids, rng, config.flip)
             grids = random_shift(grids, rng, config.max_shift)
             if config.thin:  # the scans only: the CADs are what a query is compared with
-                n_scans = batch.proxy.shape[0]
                 grids = torch.cat([random_thinning(grids[:n_scans], rng, config.thin), grids[n_scans:]])
+            if config.warmup or config.schedule != "constant":
+                for group in optimizer.param_groups:
+                    group["lr"] = learning_rate(config, step, total)
             proxy_rows = torch.from_numpy(similarity[rows]).to(device) if bank is not None else None
             loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows)
             step += 1

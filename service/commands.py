@@ -193,14 +193,16 @@ def _local_retrieve(body: dict, index_dir: Path, checkpoint: Path | None) -> dic
         raise ValueError("--index needs --checkpoint (the checkpoint the index was built with)")
     loaded = load_checkpoint(checkpoint)
     stored = IndexStore(index_dir).load(expected_checkpoint_hash=loaded.content_hash)
-    serving = serving_index_of(stored, loaded, checkpoint, Path(stored.manifest.catalog_root))
+    settings = Settings()
+    serving = serving_index_of(stored, loaded, checkpoint, Path(stored.manifest.catalog_root),
+                               precision=settings.query_precision)
     request = RetrieveRequest.model_validate(body)
 
     async def run() -> dict:
         batcher = MicroBatcher(embed_batch, workers=0)
         await batcher.start()
         try:
-            return await retrieve(request, serving, batcher.embed, Limits.from_settings(Settings()),
+            return await retrieve(request, serving, batcher.embed, Limits.from_settings(settings),
                                   serving.calibration)
         finally:
             await batcher.stop()

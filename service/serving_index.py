@@ -11,6 +11,8 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from service.defaults import resolve_checkpoint
 from service.settings import Settings
 from service.state import ServingIndex
@@ -65,7 +67,7 @@ def build_serving_index(
         checkpoint_path=checkpoint,
         device=settings.device,
     )
-    serving = serving_index_of(stored, loaded, checkpoint, cad_root, settings.device)
+    serving = serving_index_of(stored, loaded, checkpoint, cad_root, settings.device, settings.query_precision)
     return ServingBuildResult(serving=serving, store=IndexStore(settings.index_dir), built=result is not None)
 
 
@@ -93,15 +95,17 @@ def load_serving_version(settings: Settings, version: str) -> ServingIndex:
     if loaded.content_hash != m.checkpoint_hash:
         raise IndexMismatchError(stored.path / "manifest.json", "checkpoint_hash", m.checkpoint_hash,
                                  f"{loaded.content_hash} (the checkpoint in {checkpoint})")
-    return serving_index_of(stored, loaded, checkpoint, Path(m.catalog_root), settings.device)
+    return serving_index_of(stored, loaded, checkpoint, Path(m.catalog_root), settings.device,
+                            settings.query_precision)
 
 
-def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path, device: str = "cpu") -> ServingIndex:
+def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path, device: str = "cpu",
+                     precision: str = "auto") -> ServingIndex:
     """Returns the ServingIndex of a loaded store version and the checkpoint it was embedded with
     (and that checkpoint's confidence calibration, when it has one); the query encoder on
-    ``device`` (``CADRET_DEVICE``; on CUDA in half precision, as the build embeds there)."""
+    ``device`` (``CADRET_DEVICE``; on CUDA in half precision, as the build embeds there), on CPU
+    in ``precision`` (``CADRET_QUERY_PRECISION``, ``query_encoder``)."""
     from index.build import embedding_encoder, resolve_device
-    from model.encoder import FrozenEncoder
     from readers.calibration import read_calibration
 
     device = resolve_device(device)
@@ -114,9 +118,59 @@ def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path, device: s
         index=stored.index,
         manifest=stored.manifest,
         # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
-        encoder=FrozenEncoder(loaded.encoder) if device == "cpu" else embedding_encoder(loaded.encoder, device),
+        encoder=query_encoder(loaded.encoder, precision, stored.index) if device == "cpu" else embedding_encoder(loaded.encoder, device),
         checkpoint_path=Path(checkpoint),
         checkpoint_record=dict(loaded.record),
         cad_root=Path(cad_root),
         calibration=calibration,
     )
+
+
+PRECISION_MIN_COSINE = 0.9999
+"""``auto`` keeps a bfloat16 query encoder only when its embeddings of probe CADs keep at least
+this cosine with the float32 ones (the shipped checkpoint: >= 0.99997; a checkpoint with large
+activations can lose more, and then stays float32)."""
+
+PRECISION_PROBES = 16
+
+
+def query_encoder(encoder, precision: str = "auto", index=None):
+    """Returns the frozen CPU encoder of queries: bfloat16 when ``precision`` is "bfloat16", or
+    "auto" on a CPU with native bfloat16 kernels where it embeds PRECISION_PROBES of ``index``'s
+    CADs within PRECISION_MIN_COSINE of float32; float32 otherwise. The index embeddings stay
+    float32 (tests/service/test_query_precision.py)."""
+    from model.encoder import FrozenEncoder, cpu_bfloat16_supported
+
+    if precision not in ("auto", "float32", "bfloat16"):
+        raise ValueError(f"`precision` must be auto, float32 or bfloat16, got {precision!r}")
+    if precision == "float32" or (precision == "auto" and not cpu_bfloat16_supported()):
+        return FrozenEncoder(encoder)
+    fast = FrozenEncoder(encoder, bfloat16=True)
+    if precision == "bfloat16":
+        return fast
+    worst = _probe_cosine(encoder, fast, index)
+    if worst < PRECISION_MIN_COSINE:
+        log.info("query encoder in float32: bfloat16 embeds probe CADs at cosine %.5f (< %s)",
+                 worst, PRECISION_MIN_COSINE)
+        return FrozenEncoder(encoder)
+    return fast
+
+
+def _probe_cosine(encoder, fast, index) -> float:
+    """The lowest cosine between float32 and ``fast`` embeddings of probe grids: evenly spaced
+    CADs of ``index`` (their surface shells), or seeded random blobs when it holds no grids."""
+    from model.encoder import embed_numpy
+
+    r, sd = encoder.config.resolution, encoder.config.scale_dim
+    if index is not None and getattr(index, "grids", None) is not None and index.size:
+        rows = np.unique(np.linspace(0, index.size - 1, PRECISION_PROBES).astype(np.int64))
+        occ = np.unpackbits(index.grids[rows], axis=1)[:, :r**3].reshape(-1, r, r, r).astype(bool)
+        scale = np.asarray(index.scales[rows], np.float32)
+    else:
+        rng = np.random.default_rng(0)
+        occ = rng.random((PRECISION_PROBES, r, r, r)) < 0.1
+        scale = np.full((PRECISION_PROBES, sd), 1 / np.sqrt(sd), np.float32)
+    a = embed_numpy(encoder, occ, scale, batch_size=len(occ), device="cpu")
+    b = embed_numpy(fast, occ, scale, batch_size=len(occ), device="cpu")
+    cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+    return float(cos.min())

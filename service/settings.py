@@ -92,6 +92,12 @@ class Settings(BaseSettings):
         description="where the encoder (and a GPU FAISS, when installed) runs for queries and "
         "index builds; cuda: the encoder in half precision; auto: cuda when torch sees a GPU",
     )
+    query_precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto",
+        description="the number format of the query encoder on CPU (index embeddings stay "
+        "float32); auto: bfloat16 where oneDNN runs it natively (AVX512-BF16 / AMX), ~1.4x "
+        "faster at a request's few grids with a cosine >= 0.9999 to float32; else float32",
+    )
     processes: int = Field(
         default_factory=_default_processes, ge=1, le=64,
         description="server processes of `cadret serve` (each loads the index and runs its own "

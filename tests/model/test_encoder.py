@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from model.encoder import Encoder, EncoderConfig, FrozenEncoder, embed_numpy
+from model.encoder import Encoder, EncoderConfig, FrozenEncoder, cpu_bfloat16_supported, embed_numpy
 
 R = 32
 ARCH_NAMES = ["paper", "fast"]
@@ -276,3 +276,25 @@ def test_embed_numpy_on_cuda_matches_cpu():
         embed_numpy(enc, occ, scale, device="cuda"), embed_numpy(enc, occ, scale, device="cpu"),
         atol=1e-3,
     )
+
+
+@pytest.mark.skipif(not cpu_bfloat16_supported(), reason="needs a CPU with native oneDNN bfloat16 (AVX512-BF16 / AMX)")
+def test_frozen_encoder_in_bfloat16_embeds_within_a_cosine_of_float32():
+    """The bfloat16 serving graph keeps unit-length float32 embeddings at its boundary, each
+    within a cosine of 0.9999 of the float32 one, at batch 1 and at a request's 4 headings."""
+    enc = _shipped_encoder()
+    fast = FrozenEncoder(enc, bfloat16=True)
+    assert fast.bfloat16 and not fast.half
+    occ, scale = _blobs(12, seed=60), _scales(12, seed=61)
+    ref = embed_numpy(enc, occ, scale, batch_size=12)
+    for batch in (1, 4, 12):
+        got = embed_numpy(fast, occ, scale, batch_size=batch, device="cpu")
+        assert got.dtype == np.float32
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-6)
+        cos = (got * ref).sum(axis=1)
+        assert cos.min() > 0.9999, cos.min()
+        assert not np.array_equal(got, ref)  # it does run in another number format
+    # the float32 network it was frozen from is left in float32
+    assert all(p.dtype == torch.float32 for p in enc.parameters())
+    with pytest.raises(ValueError, match="exclude each other"):
+        FrozenEncoder(enc, half=True, bfloat16=True)

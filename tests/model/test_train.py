@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -291,7 +292,8 @@ def _weights(encoder) -> dict:
     return {k: v.clone() for k, v in encoder.state_dict().items()}
 
 
-@pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5}])
+@pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5},
+                                   {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2}])
 def test_resumed_training_continues_exactly(tiny, extra):
     """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
     steps (the stop falls inside the second epoch: the saved batch order is used)."""
@@ -306,10 +308,30 @@ def test_resumed_training_continues_exactly(tiny, extra):
     assert resumed.history["loss"] == straight.history["loss"]
     a, b = _weights(straight.encoder), _weights(resumed.encoder)
     assert all(torch.equal(a[k], b[k]) for k in a)
-    if extra:
+    if extra.get("bank_every"):
         assert torch.equal(straight.state["bank"], resumed.state["bank"])
     with pytest.raises(ValueError, match="lr"):
         train(scans, db, proxy, dataclasses.replace(cfg, lr=1e-2), progress=False, resume=first.state)
+
+
+def test_resumed_cosine_run_continues_exactly_and_keeps_its_length(tiny):
+    """A cosine schedule spans the run's length: a run saved after its first epoch (its
+    validation) and resumed gives the 7 straight steps' weights; changing the length is refused."""
+    root, db, scans, proxy = tiny
+    val = read_validation(root / "scans", db, "val")
+    cfg = TrainConfig(batch_size=4, k=2, epochs=2, num_samples=50, device="cpu", max_steps=7,
+                      schedule="cosine", warmup=2)
+    states = []
+    # a deep copy, as saving it to disk makes one (the optimiser's tensors keep changing)
+    straight = train(scans, db, proxy, cfg, validation=val, progress=False,
+                     on_state=lambda state: states.append(copy.deepcopy(state)))
+    assert states[0]["step"] == 4 and states[0]["epoch"] == 2
+    resumed = train(scans, db, proxy, cfg, validation=val, progress=False, resume=states[0])
+    assert resumed.history["loss"] == straight.history["loss"]
+    a, b = _weights(straight.encoder), _weights(resumed.encoder)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ValueError, match="max_steps"):
+        train(scans, db, proxy, dataclasses.replace(cfg, max_steps=6), progress=False, resume=states[0])
 
 
 def test_bank_step_scores_every_cad_with_the_batch_cads_live():
@@ -349,3 +371,71 @@ def test_listwise_objective_is_the_cross_entropy_of_the_two_softmaxes():
     assert float(got) == pytest.approx(float(-(t * log_q).sum(1).mean()), rel=1e-5)
     # the minimum is reached where the student's softmax equals the target's
     assert obj.loss(s, c, Batch(torch.arange(4), p, None)) > -(t * np.log(t)).sum(1).mean() - 1e-6
+
+
+def test_learning_rate_warms_up_then_decays_along_a_cosine():
+    from model.train import learning_rate
+
+    cfg = TrainConfig(lr=1e-3, warmup=4, schedule="cosine")
+    lrs = [learning_rate(cfg, step, 20) for step in range(20)]
+    np.testing.assert_allclose(lrs[:4], [2.5e-4, 5e-4, 7.5e-4, 1e-3])
+    assert lrs[4] == pytest.approx(1e-3)  # the decay starts from the peak
+    assert lrs[12] == pytest.approx(1e-3 * 0.5 * (1 + math.cos(math.pi * 8 / 16)))
+    assert all(a > b for a, b in zip(lrs[4:], lrs[5:]))  # strictly falling after the warm-up
+    assert lrs[-1] < 0.01 * 1e-3
+    assert [learning_rate(TrainConfig(lr=3e-4), s, 20) for s in (0, 19)] == [3e-4, 3e-4]
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="linear")
+    with pytest.raises(ValueError, match="flip"):
+        TrainConfig(flip=1.5)
+    with pytest.raises(ValueError, match="temperature"):
+        TrainConfig(temperature=0.0)
+
+
+def test_random_flip_mirrors_the_whole_batch_in_x_or_nothing():
+    from model.train import random_flip
+
+    grids = torch.zeros(3, 8, 8, 8)
+    grids[0, 1, 2, 3] = grids[2, 6, 0, 7] = 1.0
+    seen = set()
+    for seed in range(20):
+        out = random_flip(grids, np.random.default_rng(seed), 0.5)
+        flipped = bool(out[0, 6, 2, 3])  # x -> R - 1 - x, y and z kept
+        seen.add(flipped)
+        expected = grids.flip(1) if flipped else grids
+        assert torch.equal(out, expected)
+    assert seen == {True, False}
+    rng = np.random.default_rng(0)
+    assert random_flip(grids, rng, 0.0) is grids and rng.random() == np.random.default_rng(0).random()
+
+
+def test_random_partial_cuts_the_back_or_the_bottom_and_keeps_every_grid():
+    from model.train import random_partial
+
+    r = 20
+    solid = torch.ones(200, r, r, r)
+    out = random_partial(solid, np.random.default_rng(1), 1.0)
+    kept_z = out.sum(dim=(1, 2))  # (B, z): a back cut empties the last z slices, whole
+    kept_y = out.sum(dim=(1, 3))  # (B, y): a bottom cut empties the first y slices
+    back = kept_z[:, -1] == 0
+    bottom = kept_y[:, 0] == 0
+    assert torch.all(back ^ bottom)  # every grid lost exactly one of the two
+    assert 60 < int(back.sum()) < 140
+    for i in range(len(out)):
+        lost = int((kept_z[i] == 0).sum() if back[i] else (kept_y[i] == 0).sum())
+        assert 2 <= lost <= 8  # 10% to 40% of 20 voxels
+        assert out[i].sum() == r**3 - lost * r * r
+    tiny = torch.zeros(1, r, r, r)
+    tiny[0, 5, 0, 5] = 1.0  # a grid only at its bottom stays whole when the bottom is cut
+    outs = [random_partial(tiny, np.random.default_rng(s), 1.0) for s in range(10)]
+    assert all(o.sum() == 1 for o in outs)
+    rng = np.random.default_rng(0)
+    assert random_partial(solid, rng, 0.0) is solid and rng.random() == np.random.default_rng(0).random()
+
+
+def test_wide_encoder_is_the_fast_one_with_more_channels():
+    fast, wide = Encoder(EncoderConfig("fast")), Encoder(EncoderConfig("wide"))
+    assert wide.num_parameters() > 1.5 * fast.num_parameters()
+    out = embed_numpy(wide.eval(), np.zeros((2, 32, 32, 32), bool) | (np.arange(32) == 5)[None, :, None, None],
+                      np.full((2, 3), 3 ** -0.5, np.float32))
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-5)

@@ -152,15 +152,22 @@ def _post_bytes(body: dict) -> bytes:
             f"Content-Length: {len(raw)}\r\n\r\n").encode() + raw
 
 
-def _wait_ready(proc: subprocess.Popen, base: str, timeout: float = 120.0) -> None:
+def _wait_ready(proc: subprocess.Popen, base: str, timeout: float = 120.0, in_a_row: int = 1) -> None:
+    """Waits for ``in_a_row`` ready answers in a row, each on a new connection: the kernel
+    spreads new connections over the processes' listeners, so 30 in a row leave a process still
+    starting a (1/2)^30 chance with 2 processes."""
     deadline = time.monotonic() + timeout
-    with httpx.Client(timeout=2) as http:
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                if http.get(base + "/health/ready").status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
+    run = 0
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            with httpx.Client(timeout=2) as http:  # a new connection each time
+                ok = http.get(base + "/health/ready").status_code == 200
+        except httpx.HTTPError:
+            ok = False
+        run = run + 1 if ok else 0
+        if run >= in_a_row:
+            return
+        if not ok:
             time.sleep(0.05)
     raise AssertionError(f"cadret serve not ready (exit status {proc.poll()})")
 
@@ -202,8 +209,7 @@ def test_sigterm_answers_every_request_sent_and_exits_within_its_bound(
     proc = subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        _wait_ready(proc, f"http://127.0.0.1:{port}")
-        time.sleep(1.0)  # every process listening, not only the first ready
+        _wait_ready(proc, f"http://127.0.0.1:{port}", in_a_row=30 if processes > 1 else 1)
         vox = helpers.cad_voxels(cad_db, db_ids[5])
         request = _post_bytes({"objects": [helpers.packed_object(vox.occupancy, vox.scale)], "top_k": 3})
         stalled = socket.create_connection(("127.0.0.1", port), timeout=30)
