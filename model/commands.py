@@ -19,6 +19,8 @@ def _add_data_args(p: argparse.ArgumentParser) -> None:
                    help="torchvision-format VGG-19 state dict file (implies --descriptor vgg)")
     p.add_argument("--scale-tau", type=float, default=None,
                    help="multiply F_geo by exp(-|scale_scan - scale_cad|^2 / tau^2) (default off)")
+    p.add_argument("--proxy-weights", type=float, nargs=2, default=(0.7, 0.3), metavar=("PERCEP", "GEO"),
+                   help="weights of F_percep and F_geo in the combined proxy (default the paper's 0.7 0.3)")
     p.add_argument("--threads", type=int, default=2, help="torch / BLAS threads (default 2)")
 
 
@@ -80,7 +82,8 @@ def _proxy_config(args):
 
     descriptor = "vgg" if args.vgg_weights else args.descriptor
     return ProxyConfig(perceptual=PerceptualConfig(descriptor=descriptor, vgg_weights=args.vgg_weights),
-                       scale_tau=args.scale_tau)
+                       scale_tau=args.scale_tau, weight_percep=args.proxy_weights[0],
+                       weight_geo=args.proxy_weights[1])
 
 
 def _setup_threads(threads: int) -> None:

@@ -439,3 +439,21 @@ def test_wide_encoder_is_the_fast_one_with_more_channels():
     out = embed_numpy(wide.eval(), np.zeros((2, 32, 32, 32), bool) | (np.arange(32) == 5)[None, :, None, None],
                       np.full((2, 3), 3 ** -0.5, np.float32))
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-5)
+
+
+def test_proxy_weights_reach_the_combined_proxy():
+    """`--proxy-weights` sets the combined proxy's weights (the components and their cache key
+    are unchanged: only ``combine`` reads them)."""
+    import argparse
+
+    from model import commands
+    from model.proxy import combine
+
+    parser = argparse.ArgumentParser()
+    commands.register(parser.add_subparsers())
+    base = ["train", "--cads", "c", "--scans", "s", "--out", "o"]
+    assert commands._proxy_config(parser.parse_args(base)).weight_percep == 0.7
+    config = commands._proxy_config(parser.parse_args(base + ["--proxy-weights", "0.3", "0.7"]))
+    assert (config.weight_percep, config.weight_geo) == (0.3, 0.7)
+    comps = {"perceptual": np.array([[1.0, 0.0]]), "geometric": np.array([[0.0, 1.0]])}
+    np.testing.assert_allclose(combine(comps, config), [[0.3, 0.7]])
