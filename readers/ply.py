@@ -16,8 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from trimesh.exchange.ply import load_ply
-from trimesh.geometry import triangulate_quads
 
 from cadret.atomic import atomic_write
 
@@ -96,6 +94,9 @@ def _read(raw: bytes) -> PlyData:
         if word in ("comment", "obj_info"):
             comments.append(rest)
     # fix_texture=False keeps the file's vertices (no split by UV): callers index them
+    # imported here: trimesh costs 0.8 s to import, which every service start paid (#22)
+    from trimesh.exchange.ply import load_ply
+
     loaded = load_ply(io.BytesIO(raw), fix_texture=False, skip_materials=True)
     elements = loaded["metadata"]["_ply_raw"]
     for key, element in elements.items():
@@ -111,7 +112,10 @@ def _read(raw: bytes) -> PlyData:
     if faces is None or len(faces) == 0:
         return PlyData(vertex=vertex, faces=np.zeros((0, 3), np.int64), comments=comments)
     _check_binary_list_sizes(elements["face"])
-    faces = triangulate_quads(faces) if np.ndim(faces) != 2 or np.shape(faces)[1] != 3 else faces
+    if np.ndim(faces) != 2 or np.shape(faces)[1] != 3:
+        from trimesh.geometry import triangulate_quads
+
+        faces = triangulate_quads(faces)
     return PlyData(vertex=vertex, faces=np.asarray(faces, np.int64).reshape(-1, 3), comments=comments)
 
 
