@@ -52,7 +52,7 @@ METHODS: dict[str, MethodSpec] = {
             "supervised_triplet", "JointEmbedding-like (supervised triplet)*", "association", "main",
             _B + "supervised_triplet:score",
         ),
-        MethodSpec("ours", "Ours, top-k (k=5)", "weak", "main", _B + "learned:score", "combined"),
+        MethodSpec("ours", "Ours, learned embedding", "weak", "main", _B + "learned:score", "combined"),
         MethodSpec("ours_h4", "Ours, 4 headings", "weak", "main", _B + "rerank:score_h4", "combined"),
         MethodSpec("ours_rerank", "Ours + re-rank", "weak", "main", _B + "rerank:score_rerank",
                    "combined"),
