@@ -94,7 +94,7 @@ def _read(raw: bytes) -> PlyData:
         if word in ("comment", "obj_info"):
             comments.append(rest)
     # fix_texture=False keeps the file's vertices (no split by UV): callers index them
-    # imported here: trimesh costs 0.8 s to import, which every service start paid (#22)
+    # imported where a PLY is read: trimesh takes most of a second to import, and a start reads none
     from trimesh.exchange.ply import load_ply
 
     loaded = load_ply(io.BytesIO(raw), fix_texture=False, skip_materials=True)

@@ -152,24 +152,25 @@ def _post_bytes(body: dict) -> bytes:
             f"Content-Length: {len(raw)}\r\n\r\n").encode() + raw
 
 
-def _wait_ready(proc: subprocess.Popen, base: str, timeout: float = 120.0, in_a_row: int = 1) -> None:
-    """Waits for ``in_a_row`` ready answers in a row, each on a new connection: the kernel
-    spreads new connections over the processes' listeners, so 30 in a row leave a process still
-    starting a (1/2)^30 chance with 2 processes."""
+def _wait_ready(proc: subprocess.Popen, base: str, timeout: float = 120.0, processes: int = 1) -> None:
+    """Waits until ``processes`` server processes (told apart by the ``pid`` /health/ready
+    names, as test_session.py's ready_pids does) have each answered ready; a new connection
+    per probe, since the kernel picks the process of each."""
     deadline = time.monotonic() + timeout
-    run = 0
+    pids: set[int] = set()
     while time.monotonic() < deadline and proc.poll() is None:
         try:
-            with httpx.Client(timeout=2) as http:  # a new connection each time
-                ok = http.get(base + "/health/ready").status_code == 200
+            with httpx.Client(timeout=2) as http:
+                r = http.get(base + "/health/ready")
+            if r.status_code == 200:
+                pids.add(int(r.json()["pid"]))
+                if len(pids) >= processes:
+                    return
+                continue
         except httpx.HTTPError:
-            ok = False
-        run = run + 1 if ok else 0
-        if run >= in_a_row:
-            return
-        if not ok:
-            time.sleep(0.05)
-    raise AssertionError(f"cadret serve not ready (exit status {proc.poll()})")
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"cadret serve not ready: {len(pids)} of {processes} processes (exit status {proc.poll()})")
 
 
 def _status(sock: socket.socket) -> int | None:
@@ -209,7 +210,7 @@ def test_sigterm_answers_every_request_sent_and_exits_within_its_bound(
     proc = subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        _wait_ready(proc, f"http://127.0.0.1:{port}", in_a_row=30 if processes > 1 else 1)
+        _wait_ready(proc, f"http://127.0.0.1:{port}", processes=processes)
         vox = helpers.cad_voxels(cad_db, db_ids[5])
         request = _post_bytes({"objects": [helpers.packed_object(vox.occupancy, vox.scale)], "top_k": 3})
         stalled = socket.create_connection(("127.0.0.1", port), timeout=30)
