@@ -52,6 +52,9 @@ def register(subparsers) -> None:
                    help="proxy cache (default <scans>/proxy, as `cadret train`)")
     p.add_argument("--steps", type=int, default=150, help="training steps of each trained baseline")
     p.add_argument("--train-batch", type=int, default=32, help="batch size of the trained baselines")
+    p.add_argument("--train-neighbours", type=int, default=0,
+                   help="proxy-neighbour batches (top-m CADs per scan) for the weakly-supervised ablations "
+                        "that can read them (top-k, MSE); 0: the paper's top-1 batch")
     p.add_argument("--train-subset", type=int, default=0,
                    help="0: whole train split for the weak ablations (reuses `cadret train`'s proxy "
                         "cache); N: a seeded subset of N crops")
@@ -111,7 +114,7 @@ def command_line(args: argparse.Namespace) -> str:
             parts += [f"--{name}", str(value)]
     if args.methods:
         parts += ["--methods", ",".join(args.methods)]
-    for name, default in (("steps", 150), ("train_batch", 32), ("train_subset", 0),
+    for name, default in (("steps", 150), ("train_batch", 32), ("train_subset", 0), ("train_neighbours", 0),
                           ("max_queries", None), ("seed", 0)):
         value = getattr(args, name)
         if value != default:
@@ -135,8 +138,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from evaluation.report import build_document, markdown
     from evaluation.runner import resolve_methods, run
 
-    if args.train_subset < 0:
-        raise ValueError(f"`--train-subset` must be >= 0, got {args.train_subset}")
+    for name in ("train_subset", "train_neighbours"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"`--{name.replace('_', '-')}` must be >= 0, got {getattr(args, name)}")
     for name in ("steps", "train_batch", "threads", "figure_queries"):
         if getattr(args, name) < 1:
             raise ValueError(f"`--{name.replace('_', '-')}` must be >= 1, got {getattr(args, name)}")
@@ -161,15 +165,16 @@ def run_evaluate(args: argparse.Namespace) -> int:
           file=sys.stderr)
     context = Context(
         seed=args.seed, cache_dir=cache, checkpoint=args.checkpoint, steps=args.steps,
-        train_batch=args.train_batch, train_subset=args.train_subset, threads=args.threads,
-        retrain=args.retrain, proxy_cache=args.proxy_cache,
+        train_batch=args.train_batch, train_subset=args.train_subset, train_neighbours=args.train_neighbours,
+        threads=args.threads, retrain=args.retrain, proxy_cache=args.proxy_cache,
     )
     results = run(bench, names, context)
     meta = {
         "protocol": bench.protocol, "boxes": bench.boxes, "command": command_line(args),
         "num_queries": bench.num_queries, "num_cads": bench.num_cads, "scans": str(args.scans),
         "cads": str(args.cads), "checkpoint": None if args.checkpoint is None else str(args.checkpoint),
-        "threads": args.threads, "seed": args.seed, "steps": args.steps,
+        "threads": args.threads, "seed": args.seed, "steps": args.steps, "train_batch": args.train_batch,
+        "train_neighbours": args.train_neighbours,
     }
     doc = build_document(results, meta)
     write_text_atomic(args.json, json.dumps(doc, indent=1, sort_keys=False) + "\n")

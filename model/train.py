@@ -24,7 +24,14 @@ import torch
 
 from model.data import CadDatabase, TrainingScans, ValidationSet
 from model.encoder import Encoder, EncoderConfig, embed_numpy
-from model.objectives import Batch, ListwiseObjective, Objective, TopKObjective, make_objective
+from model.objectives import (
+    Batch,
+    EmbeddingMSEObjective,
+    ListwiseObjective,
+    Objective,
+    TopKObjective,
+    make_objective,
+)
 from model.proxy.similarity import SOURCES
 from model.ranking import random_baseline, retrieval_accuracy
 
@@ -46,7 +53,7 @@ class TrainConfig:
         threads: torch CPU threads (None: leave torch's setting).
         neighbours: m > 0: each scan brings its proxy top-m CADs of the whole database into the
             batch (deduplicated), so the in-batch top-k target separates near neighbours; 0:
-            its top-1 only (the paper). Top-k objective only.
+            its top-1 only (the paper). Top-k, listwise and embedding MSE objectives.
         max_steps: stop after this many optimiser steps (None: ``epochs`` full passes).
         thin: drop each occupied voxel of a training scan with a per-scan probability drawn in
             [0, thin] (``random_thinning``); 0: off.
@@ -355,8 +362,9 @@ def train(
         raise ValueError(f"proxy matrix has shape {similarity.shape}, expected {(len(scans), len(database))}")
     if len(scans) < config.batch_size:
         raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
-    if config.neighbours > 0 and config.objective not in ("topk", "listwise"):
-        raise ValueError("`neighbours` needs the top-k or the listwise objective")
+    # the triplet loss reads scan i's positive on the diagonal, which top-m batches do not keep
+    if config.neighbours > 0 and not isinstance(objective, TopKObjective | ListwiseObjective | EmbeddingMSEObjective):
+        raise ValueError("`neighbours` needs the top-k, listwise or embedding MSE objective")
     if resume is not None:
         _check_resume(config, resume)
     if config.threads is not None:

@@ -39,6 +39,9 @@ class Context:
     checkpoint: the trained model checkpoint under evaluation ("ours"), or None.
     steps: optimiser steps of each trained baseline (short by design).
     train_batch: training batch size of the baselines (also the in-batch CAD count).
+    train_neighbours: m > 0: the weakly-supervised ablations that can (top-k, listwise, MSE)
+        train on proxy-neighbour batches, each scan bringing its proxy top-m CADs, as
+        `cadret train --neighbours m`; 0: each scan its top-1 (the paper's batch).
     train_subset: 0 = the whole train split for the weakly-supervised ablations (reusing the
         proxy matrix of `cadret train`); N > 0 = a seeded subset of N crops (a cheaper proxy).
     batch_size: embedding batch size.
@@ -53,6 +56,7 @@ class Context:
     steps: int = 150
     train_batch: int = 32
     train_subset: int = 0
+    train_neighbours: int = 0
     batch_size: int = 64
     threads: int = 2
     retrain: bool = False

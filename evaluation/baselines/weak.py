@@ -4,8 +4,8 @@ Each variant is the project's own training loop (``model.train.train``) with one
 ``model.objectives`` and the proxy P of the train split: triplet loss with proxy positives,
 embedding MSE to P, top-k with k = 1, top-k with k = 5 on geometric-only / perceptual-only /
 combined P. Training data is ``model.data.TrainingScans`` (no associations) — exactly the
-path ``cadret train`` uses — with a short budget (about ``context.steps`` optimiser steps, the
-fast architecture) so that all variants train in minutes on 2 cores; the trained encoders are
+path ``cadret train`` uses — with a budget of exactly ``context.steps`` optimiser steps (the
+fast architecture; ``context.train_neighbours`` for proxy-neighbour batches) so that all variants train in minutes on 2 cores; the trained encoders are
 cached like the other baselines.
 """
 
@@ -81,12 +81,14 @@ def score_objective(benchmark, context, objective: str, name: str) -> MethodResu
     if len(scans) > context.steps * batch:
         epoch_rows = np.sort(np.random.default_rng(context.seed + 1).choice(
             len(scans), context.steps * batch, replace=False))
+    # the triplet loss reads its positive on the diagonal: it keeps the paper's top-1 batch
+    neighbours = 0 if objective == "triplet" else context.train_neighbours
     config = TrainConfig(
         batch_size=batch, epochs=epochs, seed=context.seed, device="cpu", objective=objective,
-        threads=context.threads, val_every=epochs,
+        threads=context.threads, val_every=epochs, max_steps=context.steps, neighbours=neighbours,
     )
     key = key_parts(name, benchmark, context, objective=objective, epochs=epochs, batch=batch,
-                    train_subset=len(scans))
+                    train_subset=len(scans), max_steps=context.steps, neighbours=neighbours)
 
     def run():
         database = CadDatabase(
@@ -106,7 +108,8 @@ def score_objective(benchmark, context, objective: str, name: str) -> MethodResu
 
     if epoch_rows is not None:
         key["epoch_rows"] = len(epoch_rows)
-    notes = {"objective": objective, "epochs": epochs, "train_objects": len(scans),
+    notes = {"objective": objective, "epochs": epochs, "steps": context.steps, "neighbours": neighbours,
+             "train_objects": len(scans),
              "supervision": "weak (proxy similarity only)"}
     return trained_result(benchmark, context, name, key, run, notes)
 

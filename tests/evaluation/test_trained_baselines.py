@@ -77,3 +77,28 @@ def test_only_the_supervised_baseline_needs_train_ground_truth(setup, tmp_path):
     assert np.isfinite(out["topk1"]["metrics"]["mrr"])
     with pytest.raises(ValueError, match="have no ground truth"):
         run(b2, ["supervised_triplet"], ctx2, log=lambda _: None)
+
+
+def test_weak_ablations_train_exactly_the_steps_on_the_batches_asked(setup, monkeypatch):
+    """Every ablation row gets the same budget (``steps`` optimiser steps) and, with
+    ``train_neighbours``, the shipped recipe's proxy-neighbour batches where its loss reads them."""
+    import dataclasses
+
+    import model.train
+    from model.checkpoint import load_checkpoint
+
+    bench, ctx, _ = setup
+    seen = []
+    real_batch = model.train._batch
+
+    def spy(scans, database, similarity, positives, rows, *args, **kwargs):
+        seen.append(positives.ndim)
+        return real_batch(scans, database, similarity, positives, rows, *args, **kwargs)
+
+    monkeypatch.setattr(model.train, "_batch", spy)
+    ctx = dataclasses.replace(ctx, steps=3, train_neighbours=2, cache_dir=ctx.cache_dir / "neighbours")
+    out = run(bench, ["embedding_mse", "triplet_proxy"], ctx, log=lambda _: None)
+    assert seen == [2] * 3 + [1] * 3  # MSE on top-2 batches, the triplet loss on top-1 ones
+    for name, m in (("embedding_mse", 2), ("triplet_proxy", 0)):
+        record = load_checkpoint(out[name]["notes"]["checkpoint"]).record
+        assert record["max_steps"] == 3 and record["neighbours"] == m, name

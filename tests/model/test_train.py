@@ -381,7 +381,7 @@ def test_learning_rate_warms_up_then_decays_along_a_cosine():
     np.testing.assert_allclose(lrs[:4], [2.5e-4, 5e-4, 7.5e-4, 1e-3])
     assert lrs[4] == pytest.approx(1e-3)  # the decay starts from the peak
     assert lrs[12] == pytest.approx(1e-3 * 0.5 * (1 + math.cos(math.pi * 8 / 16)))
-    assert all(a > b for a, b in zip(lrs[4:], lrs[5:]))  # strictly falling after the warm-up
+    assert all(a > b for a, b in zip(lrs[4:], lrs[5:], strict=False))  # strictly falling after the warm-up
     assert lrs[-1] < 0.01 * 1e-3
     assert [learning_rate(TrainConfig(lr=3e-4), s, 20) for s in (0, 19)] == [3e-4, 3e-4]
     with pytest.raises(ValueError, match="schedule"):
@@ -457,3 +457,26 @@ def test_proxy_weights_reach_the_combined_proxy():
     assert (config.weight_percep, config.weight_geo) == (0.3, 0.7)
     comps = {"perceptual": np.array([[1.0, 0.0]]), "geometric": np.array([[0.0, 1.0]])}
     np.testing.assert_allclose(combine(comps, config), [[0.3, 0.7]])
+
+
+def test_embedding_mse_trains_on_proxy_neighbour_batches_and_triplet_refuses_them(tiny):
+    from model.train import _batch, _positives
+
+    _, db, scans, proxy = tiny
+    sim = proxy["combined"]
+    positives = _positives(sim, 3)  # (N, 3): each scan's proxy top-3, best first
+    rows = np.arange(4)
+    _, _, batch = _batch(scans, db, sim, positives, rows, torch.device("cpu"), torch.Generator())
+    m = batch.proxy.shape[1]
+    assert 4 <= m <= 12 and len(set(batch.cad_rows.tolist())) == m
+    np.testing.assert_array_equal(batch.proxy.numpy(), sim[rows][:, batch.cad_rows.numpy()])
+    # the MSE regresses the (B, M) cosines onto exactly that block of P
+    scan_emb = torch.nn.functional.normalize(torch.randn(4, 8), dim=1)
+    cad_emb = torch.nn.functional.normalize(torch.randn(m, 8), dim=1)
+    want = ((scan_emb @ cad_emb.T - batch.proxy) ** 2).mean()
+    assert torch.isclose(EmbeddingMSEObjective().loss(scan_emb, cad_emb, batch), want)
+    cfg = TrainConfig(batch_size=8, epochs=1, max_steps=2, device="cpu", seed=0, objective="mse", neighbours=3)
+    result = train(scans, db, proxy, cfg, encoder_config=EncoderConfig("fast"), progress=False)
+    assert len(result.history["loss"]) == 2 and all(np.isfinite(result.history["loss"]))
+    with pytest.raises(ValueError, match="neighbours"):
+        train(scans, db, proxy, dataclasses.replace(cfg, objective="triplet"), progress=False)
