@@ -14,7 +14,9 @@ workers), peak RSS of the largest process, and the index version's size on disk.
 
 ``serve`` times `cadret serve` (one process) from start to the first 200 of
 ``/health/ready``: cold (no index store in ``DIR/cache``: built from the warm caches) then
-``--starts`` warm starts (the store loaded). Then it starts `cadret serve --processes 1` and
+``--starts`` warm starts (the store loaded), each also until ``/health/ready`` reports the
+catalog compared (``catalog_checked_s``: with ``--catalog-check background``, the default, the
+folder is read after ready; ``startup`` reads it before). Then it starts `cadret serve --processes 1` and
 ``--processes 2`` and reads every server process's ``/proc/<pid>/smaps_rollup``: the target is
 the memory of the two processes together at most 1.5x the RSS of one (the index's embeddings,
 grids and FAISS vectors are memory-mapped from the store and shared), counted as their PSS
@@ -79,7 +81,8 @@ def build(args) -> list[dict]:
 
 def _serve(args, processes: int, port: int, log):
     env = dict(os.environ, CADRET_CAD_ROOT=str(args.cads), CADRET_CHECKPOINT=str(CHECKPOINT),
-               CADRET_CACHE_DIR=str(args.work / "cache"), CADRET_PROCESSES=str(processes))
+               CADRET_CACHE_DIR=str(args.work / "cache"), CADRET_PROCESSES=str(processes),
+               CADRET_CATALOG_CHECK=args.catalog_check)
     env.pop("CADRET_INDEX_DIR", None)
     return subprocess.Popen([sys.executable, "-m", "cadret", "serve", "--port", str(port)], cwd=REPO, env=env,
                             stdout=log, stderr=subprocess.STDOUT)
@@ -98,6 +101,19 @@ def _private(rollup: dict[str, int]) -> int:
     return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
 
 
+def _catalog_checked(port: int, timeout: float = 600) -> float:
+    """Returns the perf_counter time once /health/ready says the catalog was compared."""
+    import httpx
+
+    deadline = time.monotonic() + timeout
+    with httpx.Client(timeout=5) as http:
+        while time.monotonic() < deadline:
+            if http.get(f"http://127.0.0.1:{port}/health/ready").json().get("catalog") != "checking":
+                return time.perf_counter()
+            time.sleep(0.05)
+    raise RuntimeError(f"the catalog check did not finish in {timeout:.0f} s")
+
+
 def serve(args) -> list[dict]:
     import httpx
 
@@ -113,10 +129,11 @@ def serve(args) -> list[dict]:
         try:
             wait_ready(proc, port, "cadret serve", timeout=3600)
             starts.append(time.perf_counter() - t0)
+            checked = _catalog_checked(port) - t0  # the background check's answer after ready
         finally:
             stop_server(proc)
         row = {"stage": "start", "kind": "cold" if i == 0 and not args.warm_only else "warm", "seconds": round(starts[-1], 2),
-               "load": os.getloadavg()[0]}
+               "catalog_checked_s": round(checked, 2), "load": os.getloadavg()[0]}
         rows.append(row)
         print(json.dumps(row), flush=True)
     warm = starts if args.warm_only else starts[1:]
@@ -218,6 +235,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=None, help="voxelising processes (default: every core)")
     ap.add_argument("--starts", type=int, default=3, help="warm starts")
     ap.add_argument("--warm-only", action="store_true", help="serve: keep the store, no cold start")
+    ap.add_argument("--catalog-check", choices=("background", "startup"), default="background",
+                    help="serve: CADRET_CATALOG_CHECK of the timed starts")
     ap.add_argument("--queries", type=int, default=100, help="re-ranked objects per page-cache state")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()

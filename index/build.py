@@ -456,6 +456,60 @@ def validate_index(
         progress("validate", p + 1, len(rows))
 
 
+def load_stored(
+    cad_root: Path | str,
+    loaded_checkpoint: LoadedCheckpoint,
+    cache_dir: Path | str,
+    *,
+    store_dir: Path | str | None = None,
+    index_type: str = "flat",
+    device: str = "cpu",
+) -> StoredIndex | None:
+    """Returns the store's `CURRENT` version when it was built from the folder ``cad_root`` with
+    this checkpoint and index type (``"auto"``: the type its size resolves to), without reading
+    the catalog; None otherwise (nothing built, another folder or checkpoint, damaged).
+
+    Whether the folder's content still matches is ``catalog_changes``' question: a service
+    answers from this version at once and asks it in the background (``CADRET_CATALOG_CHECK``).
+    """
+    cache_dir = Path(cache_dir)
+    store = IndexStore(Path(store_dir) if store_dir is not None else cache_dir / "index")
+    try:
+        stored = store.load(
+            expected_checkpoint_hash=loaded_checkpoint.content_hash,
+            expected_catalog_root=str(Path(cad_root).resolve()),
+            expected_index_type=None if index_type == "auto" else index_type,
+            device=resolve_device(device),
+        )
+    except FileNotFoundError:
+        return None
+    except (IndexMismatchError, IndexCorruptError) as exc:
+        log.info("the stored index does not serve this folder as it is (%s): checking the catalog", exc)
+        return None
+    if stored.manifest.index_type != resolve_index_type(index_type, stored.manifest.count):
+        return None
+    log.info("loaded index %s (%d CADs) from %s; its catalog is checked next", stored.manifest.version,
+             stored.index.size, stored.path)
+    return stored
+
+
+def catalog_changes(manifest, cad_root: Path | str, cache_dir: Path | str,
+                    index_type: str = "flat") -> str | None:
+    """Returns what differs between a stored version (its ``Manifest``) and the catalog folder as
+    it is now (content hash, or the index type its size resolves to); None when it is current."""
+    from geometry import GridSpec
+
+    m = manifest
+    catalog = scan_catalog(cad_root, file_hasher(Path(cache_dir) / "voxels"),
+                           GridSpec(resolution=m.resolution, padding=m.padding))
+    if catalog.catalog_hash != m.catalog_hash:
+        return f"the catalog's content changed ({len(catalog.entries)} CADs now, {m.count} indexed)"
+    wanted = resolve_index_type(index_type, len(catalog.entries))
+    if wanted != m.index_type:
+        return f"{len(catalog.entries)} CADs resolve to a {wanted} index, the stored one is {m.index_type}"
+    return None
+
+
 def load_or_build(
     cad_root: Path | str,
     loaded_checkpoint: LoadedCheckpoint,

@@ -309,6 +309,7 @@ class IndexStore:
         expected_checkpoint_hash: str | None = None,
         expected_catalog_hash: str | None = None,
         expected_index_type: str | None = None,
+        expected_catalog_root: str | None = None,
         device: str = "cpu",
     ) -> StoredIndex:
         """Returns the verified index of ``version`` (default: `CURRENT`), its embeddings, grids
@@ -327,6 +328,7 @@ class IndexStore:
             expected_checkpoint_hash=expected_checkpoint_hash,
             expected_catalog_hash=expected_catalog_hash,
             expected_index_type=expected_index_type,
+            expected_catalog_root=expected_catalog_root,
             device=device,
         )
 
@@ -337,6 +339,7 @@ class IndexStore:
         expected_checkpoint_hash: str | None = None,
         expected_catalog_hash: str | None = None,
         expected_index_type: str | None = None,
+        expected_catalog_root: str | None = None,
         device: str = "cpu",
     ) -> StoredIndex:
         """Returns the verified index of a version folder (``load``'s checks, any folder)."""
@@ -353,6 +356,7 @@ class IndexStore:
             ("checkpoint_hash", manifest.checkpoint_hash, expected_checkpoint_hash),
             ("catalog_hash", manifest.catalog_hash, expected_catalog_hash),
             ("index_type", manifest.index_type, expected_index_type),
+            ("catalog_root", manifest.catalog_root, expected_catalog_root),
         ):
             if expected is not None and stored != expected:
                 raise IndexMismatchError(manifest_path, name, stored, expected)

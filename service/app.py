@@ -67,6 +67,9 @@ class StartupState:
         self.checkpoint: Path | None = None
         self.seconds: float | None = None
         self.built: bool | None = None
+        # the served version against the CAD folder's content: "checked" (before ready),
+        # "checking" (in the background after ready), "current", "changed: ...", "check failed: ..."
+        self.catalog = "checked"
         self.finished = threading.Event()
 
     def progress(self, stage: str, done: int, total: int) -> None:
@@ -95,6 +98,45 @@ def clean_store(settings: Settings, jobs: RebuildManager) -> list[str]:
     if removed:
         log.info("index store: removed %d leftovers of killed writers: %s", len(removed), ", ".join(removed))
     return removed
+
+
+def _check_catalog(app: FastAPI, serving) -> None:
+    """Compares the version served since startup with the CAD folder as it is now; when the
+    folder changed, a rebuild job builds the new version and swaps it in as an admin rebuild does
+    (the stored version answers meanwhile). Runs after ready: a warm start does not wait for a
+    walk of the whole catalog (51,300 models: ~2-4 s)."""
+    from index.build import catalog_changes
+
+    settings: Settings = app.state.settings
+    state: StartupState = app.state.startup
+    t0 = time.perf_counter()
+    try:
+        change = catalog_changes(serving.manifest, state.cad_root, settings.cache_dir, settings.index_type)
+    except Exception as exc:  # the served version stays; the check's failure is reported
+        state.catalog = f"check failed: {type(exc).__name__}: {exc}"
+        log.error("catalog check of %s failed: %s; serving index %s as loaded", state.cad_root, exc,
+                  serving.version)
+        return
+    if change is None:
+        state.catalog = "current"
+        log.info("catalog check: index %s is current for %s (%.2f s)", serving.version, state.cad_root,
+                 time.perf_counter() - t0)
+        return
+    live = app.state.holder.current
+    if live is not None and live.version != serving.version:  # replaced meanwhile (a rebuild, a follow)
+        state.catalog = "current"
+        return
+    try:
+        job = app.state.jobs.start(state.cad_root, state.checkpoint, settings.index_type)
+    except Exception as exc:  # e.g. another process's job runs: its result is followed
+        state.catalog = f"changed: {change}; no rebuild started here ({exc})"
+        log.warning("catalog check: %s since index %s; %s", change, serving.version, exc)
+        return
+    state.catalog = f"changed: {change}; rebuild job {job.id}"
+    log.warning("catalog check: %s since index %s was built: rebuild job %s builds the new one "
+                "(the loaded index answers meanwhile)", change, serving.version, job.id)
+    app.state.jobs.join()
+    state.catalog = "current" if job.status == "succeeded" else f"changed: {change}; rebuild job {job.id} {job.status}: {job.error}"
 
 
 def _startup(app: FastAPI) -> None:
@@ -130,10 +172,13 @@ def _startup(app: FastAPI) -> None:
                 state.stage = "database"
                 state.cad_root = resolve_cad_root(settings)
                 built = build_serving_index(
-                    settings, state.cad_root, state.checkpoint, settings.index_type, state.progress
+                    settings, state.cad_root, state.checkpoint, settings.index_type, state.progress,
+                    trust_stored=settings.catalog_check == "background",
                 )
                 serving = built.serving
                 state.built = built.built
+                if not built.catalog_checked:
+                    state.catalog = "checking"
                 claim_current(settings)
         if app.state.freeze_gc:
             # what start-up made (modules, torch, the index) stays for the process's life: out
@@ -156,11 +201,12 @@ def _startup(app: FastAPI) -> None:
             state.checkpoint,
             "trained" if serving.trained else "UNTRAINED: freshly initialised weights",
         )
+        if state.catalog == "checking":
+            threading.Thread(target=_check_catalog, args=(app, serving), name="catalog-check", daemon=True).start()
     except Exception as exc:  # ready stays false and says why
         state.error = f"{type(exc).__name__}: {exc}"
         log.exception("startup failed")
-    finally:
-        state.finished.set()
+        state.finished.set()  # a success set it at the swap, once: never again after the index is live
 
 
 class ServiceApp(FastAPI):

@@ -628,10 +628,16 @@ class LiveInfo(_Strict):
 
 class ReadyInfo(_Strict):
     model_config = _examples({"status": "ready", "index_version": "20261221T124012345678Z-1a2b3c4d",
-                              "count": 3049, "checkpoint_trained": True, "pid": 4242})
+                              "count": 3049, "checkpoint_trained": True, "pid": 4242,
+                              "catalog": "current"})
 
     status: Literal["ready"]
     index_version: str
     count: int
     checkpoint_trained: bool
     pid: int = Field(description="the server process that answered (CADRET_PROCESSES > 1)")
+    catalog: str = Field(
+        "checked",
+        description="the served index against the CAD folder's content: checked (at startup), "
+        "checking (after a warm start, CADRET_CATALOG_CHECK=background), current, "
+        "changed: ... (a rebuild job builds the new version), check failed: ...")

@@ -28,6 +28,7 @@ class ServingBuildResult:
     serving: ServingIndex
     store: object  # index.store.IndexStore
     built: bool
+    catalog_checked: bool = True  # False: loaded by folder, its content not compared yet
 
     def make_current(self) -> None:
         """Points the store's CURRENT at this version (after the in-memory swap)."""
@@ -43,17 +44,29 @@ def build_serving_index(
     progress=None,
     *,
     swap_current: bool = True,
+    trust_stored: bool = False,
 ) -> ServingBuildResult:
     """Returns a validated ServingIndex for (cad_root, checkpoint): loaded or built + persisted.
 
     With ``swap_current=False`` a newly built version is persisted but `CURRENT` is left for
     the caller to move (``ServingBuildResult.make_current``) once the in-memory swap is done.
+    With ``trust_stored``, the store's `CURRENT` built from this folder and checkpoint is served
+    without reading the catalog first (``catalog_checked`` False: the caller compares it,
+    ``index.build.catalog_changes``); without such a version, as without ``trust_stored``.
     """
-    from index.build import load_or_build
+    from index.build import load_or_build, load_stored
     from index.store import IndexStore
     from model.checkpoint import load_checkpoint
 
     loaded = load_checkpoint(checkpoint)  # its encoder in eval mode
+    if trust_stored:
+        stored = load_stored(cad_root, loaded, settings.cache_dir, store_dir=settings.index_dir,
+                             index_type=index_type, device=settings.device)
+        if stored is not None:
+            serving = serving_index_of(stored, loaded, checkpoint, cad_root, settings.device,
+                                       settings.query_precision)
+            return ServingBuildResult(serving=serving, store=IndexStore(settings.index_dir), built=False,
+                                      catalog_checked=False)
     stored, result = load_or_build(
         cad_root,
         loaded,

@@ -92,6 +92,14 @@ class Settings(BaseSettings):
         description="where the encoder (and a GPU FAISS, when installed) runs for queries and "
         "index builds; cuda: the encoder in half precision; auto: cuda when torch sees a GPU",
     )
+    catalog_check: Literal["background", "startup"] = Field(
+        "background",
+        description="when a start compares the stored index with the CAD folder's content; "
+        "background: the store's version built from this folder and checkpoint answers at once and "
+        "the folder is read after ready (a change starts a rebuild job, /health/ready says "
+        "`catalog`); startup: read first, ready only with a current index (the start of a "
+        "51,300-model catalog ~2-4 s slower)",
+    )
     query_precision: Literal["auto", "float32", "bfloat16"] = Field(
         "auto",
         description="the number format of the query encoder on CPU (index embeddings stay "

@@ -38,6 +38,7 @@ async def ready(request: Request) -> JSONResponse:
             "count": current.index.size,
             "checkpoint_trained": current.trained,
             "pid": os.getpid(),  # which server process answered (CADRET_PROCESSES > 1)
+            "catalog": request.app.state.startup.catalog,
         }
     )
 
