@@ -151,9 +151,10 @@ def serve(args) -> list[dict]:
             pids: set[int] = set()
             with httpx.Client(timeout=5, limits=httpx.Limits(max_keepalive_connections=0)) as http:
                 deadline = time.time() + 300
+                # steady state: every process ready and past its catalog check
                 while len(pids) < processes and time.time() < deadline:
                     r = http.get(f"http://127.0.0.1:{port}/health/ready")
-                    if r.status_code == 200:
+                    if r.status_code == 200 and r.json().get("catalog") != "checking":
                         pids.add(int(r.json()["pid"]))
                     else:
                         time.sleep(0.2)

@@ -100,6 +100,18 @@ def clean_store(settings: Settings, jobs: RebuildManager) -> list[str]:
     return removed
 
 
+def _release_freed_memory() -> None:
+    """Hands the heap freed by the catalog walk (~17 MB of RSS at 51,300 CADs) back to the
+    kernel: it ran after startup's objects were frozen, and each server process would keep it."""
+    gc.collect()
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: the memory stays reusable by this process
+        pass
+
+
 def _check_catalog(app: FastAPI, serving) -> None:
     """Compares the version served since startup with the CAD folder as it is now; when the
     folder changed, a rebuild job builds the new version and swaps it in as an admin rebuild does
@@ -112,6 +124,7 @@ def _check_catalog(app: FastAPI, serving) -> None:
     t0 = time.perf_counter()
     try:
         change = catalog_changes(serving.manifest, state.cad_root, settings.cache_dir, settings.index_type)
+        _release_freed_memory()
     except Exception as exc:  # the served version stays; the check's failure is reported
         state.catalog = f"check failed: {type(exc).__name__}: {exc}"
         log.error("catalog check of %s failed: %s; serving index %s as loaded", state.cad_root, exc,
