@@ -98,7 +98,7 @@ def ablation_table(doc: dict) -> list[str]:
     rows = []
     for name, m in doc["methods"].items():
         if m["group"] == "ablation" or name == "ours":
-            label = "Ours (checkpoint), Top-K training (k=5)" if name == "ours" else m["label"]
+            label = "Ours (checkpoint): listwise on proxy-neighbour batches" if name == "ours" else m["label"]
             rows.append([label, m["proxy"]] + [_fmt(m["metrics"][c]) for c in cols])
     return _table(["Method", "Proxy Metric"] + [HEADERS[c] for c in cols], rows)
 
@@ -187,7 +187,7 @@ def side_by_side(seen: dict | None, unseen: dict | None, group: str = "main") ->
             if m["group"] == group or (group == "ablation" and name == "ours"):
                 label = m["label"] if group == "main" else f"{m['label']} ({m['proxy']})"
                 if group == "ablation" and name == "ours":
-                    label = "Ours (checkpoint), Top-K training (k=5) (combined)"
+                    label = "Ours (checkpoint): listwise on proxy-neighbour batches (combined)"
                 labels.setdefault(name, label)
     header = ["Method"] + [f"seen {HEADERS[c]}" for c in SEEN_COLUMNS] + [f"unseen {HEADERS[c]}" for c in UNSEEN_COLUMNS]
     rows = []
