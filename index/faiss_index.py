@@ -132,6 +132,13 @@ def _normalise_rows(x: np.ndarray, name: str) -> np.ndarray:
     return np.ascontiguousarray(x / np.maximum(norms, 1e-12), dtype=np.float32)
 
 
+def ivf_nprobe(nlist: int) -> int:
+    """Returns the lists an IVF search probes: 1/64 of them, at least 32 (bench/bench_ann.py:
+    recall@100 0.9999 at 51,300 CADs with 32 of 906 lists, 0.9996 at 1M with 64 of 4,000, p50
+    0.07 / 0.53 ms; a quarter of the lists scanned 250k vectors per query at 1M)."""
+    return min(nlist, max(32, nlist // 64))
+
+
 def _make_faiss(
     embeddings: np.ndarray, index_type: str, hnsw_m: int, ivf_nlist: int | None
 ) -> faiss.Index:
@@ -150,8 +157,7 @@ def _make_faiss(
         index = faiss.IndexIVFFlat(quantizer, dim, nlist, faiss.METRIC_INNER_PRODUCT)
         index.cp.seed = 0
         index.train(embeddings)
-        # a quarter of the lists: recall first at the sizes this service holds
-        index.nprobe = min(nlist, max(16, nlist // 4))
+        index.nprobe = ivf_nprobe(nlist)
         # the quantizer must outlive this frame: FAISS holds a raw pointer to it
         index.own_fields = True
         quantizer.this.disown()

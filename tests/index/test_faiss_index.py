@@ -145,3 +145,21 @@ def test_cuda_device_without_a_faiss_gpu_searches_on_the_cpu():
     if faiss_gpus() == 0:
         assert asked._gpu is None
     np.testing.assert_array_equal(cpu.search(emb[:3], 5)[1], asked.search(emb[:3], 5)[1])
+
+
+def test_ivf_probes_a_measured_share_of_its_lists():
+    from index.faiss_index import ivf_nprobe
+
+    assert ivf_nprobe(906) == 32 and ivf_nprobe(4000) == 62 and ivf_nprobe(10) == 10
+    rng = np.random.default_rng(0)
+    emb = rng.normal(size=(3000, 16)).astype(np.float32)
+    emb /= np.linalg.norm(emb, axis=1, keepdims=True)
+    records = _records(len(emb))
+    index = CadIndex(emb, records, "ivf")
+    assert index.faiss.nprobe == ivf_nprobe(index.faiss.nlist)
+    exact = CadIndex(emb, records, "flat")
+    q = emb[:50] + 0.05 * rng.normal(size=(50, 16)).astype(np.float32)
+    _, got = index.search(q, 10)
+    _, want = exact.search(q, 10)
+    recall = np.mean([len(set(g) & set(w)) / 10 for g, w in zip(got, want, strict=True)])
+    assert recall >= 0.9  # 32 of the 76 lists of 3,000 vectors: nearly exact
