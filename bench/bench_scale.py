@@ -101,6 +101,30 @@ def _private(rollup: dict[str, int]) -> int:
     return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
 
 
+def _latency_during_check(port: int, body: dict, after: int = 100) -> dict:
+    """Returns /retrieve p50/p99 (ms) of one voxel object sent back to back while
+    /health/ready says the catalog is being checked, and for ``after`` requests once it is not."""
+    import httpx
+    import numpy as np
+
+    during, later = [], []
+    with httpx.Client(timeout=30) as http:
+        base = f"http://127.0.0.1:{port}"
+        checking = http.get(base + "/health/ready").json().get("catalog") == "checking"
+        while checking or len(later) < after:
+            t = time.perf_counter()
+            http.post(base + "/retrieve", json=body).raise_for_status()
+            (during if checking else later).append((time.perf_counter() - t) * 1000)
+            if checking:
+                checking = http.get(base + "/health/ready").json().get("catalog") == "checking"
+
+    def q(v, p):
+        return round(float(np.percentile(v, p)), 1) if v else None
+
+    return {"during_n": len(during), "during_p50_ms": q(during, 50), "during_p99_ms": q(during, 99),
+            "after_p50_ms": q(later, 50), "after_p99_ms": q(later, 99)}
+
+
 def _catalog_checked(port: int, timeout: float = 600) -> float:
     """Returns the perf_counter time once /health/ready says the catalog was compared."""
     import httpx
@@ -122,6 +146,11 @@ def serve(args) -> list[dict]:
     starts = []
     if not args.warm_only:
         shutil.rmtree(args.work / "cache" / "index", ignore_errors=True)  # the first start is cold
+    body = None
+    if args.requests_during_check:
+        from bench.bench_pipeline import bodies
+
+        body = bodies(args.cads)["1 voxel object"]
     for i in range(args.starts + (0 if args.warm_only else 1)):
         port = free_port()
         t0 = time.perf_counter()
@@ -129,11 +158,12 @@ def serve(args) -> list[dict]:
         try:
             wait_ready(proc, port, "cadret serve", timeout=3600)
             starts.append(time.perf_counter() - t0)
+            latency = _latency_during_check(port, body) if args.requests_during_check else {}
             checked = _catalog_checked(port) - t0  # the background check's answer after ready
         finally:
             stop_server(proc)
         row = {"stage": "start", "kind": "cold" if i == 0 and not args.warm_only else "warm", "seconds": round(starts[-1], 2),
-               "catalog_checked_s": round(checked, 2), "load": os.getloadavg()[0]}
+               "catalog_checked_s": round(checked, 2), **latency, "load": os.getloadavg()[0]}
         rows.append(row)
         print(json.dumps(row), flush=True)
     warm = starts if args.warm_only else starts[1:]
@@ -238,6 +268,8 @@ def main() -> int:
     ap.add_argument("--warm-only", action="store_true", help="serve: keep the store, no cold start")
     ap.add_argument("--catalog-check", choices=("background", "startup"), default="background",
                     help="serve: CADRET_CATALOG_CHECK of the timed starts")
+    ap.add_argument("--requests-during-check", action="store_true",
+                    help="serve: time /retrieve (one voxel object) while the catalog is checked, then after")
     ap.add_argument("--queries", type=int, default=100, help="re-ranked objects per page-cache state")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
