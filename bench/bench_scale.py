@@ -101,6 +101,11 @@ def _private(rollup: dict[str, int]) -> int:
     return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
 
 
+def _checking(http, port: int) -> bool:
+    """Returns whether /health/ready says the catalog is still being compared."""
+    return http.get(f"http://127.0.0.1:{port}/health/ready").json().get("catalog") == "checking"
+
+
 def _latency_during_check(port: int, body: dict, after: int = 100) -> dict:
     """Returns /retrieve p50/p99 (ms) of one voxel object sent back to back while
     /health/ready says the catalog is being checked, and for ``after`` requests once it is not."""
@@ -109,14 +114,12 @@ def _latency_during_check(port: int, body: dict, after: int = 100) -> dict:
 
     during, later = [], []
     with httpx.Client(timeout=30) as http:
-        base = f"http://127.0.0.1:{port}"
-        checking = http.get(base + "/health/ready").json().get("catalog") == "checking"
+        checking = _checking(http, port)
         while checking or len(later) < after:
             t = time.perf_counter()
-            http.post(base + "/retrieve", json=body).raise_for_status()
+            http.post(f"http://127.0.0.1:{port}/retrieve", json=body).raise_for_status()
             (during if checking else later).append((time.perf_counter() - t) * 1000)
-            if checking:
-                checking = http.get(base + "/health/ready").json().get("catalog") == "checking"
+            checking = checking and _checking(http, port)
 
     def q(v, p):
         return round(float(np.percentile(v, p)), 1) if v else None
@@ -132,7 +135,7 @@ def _catalog_checked(port: int, timeout: float = 600) -> float:
     deadline = time.monotonic() + timeout
     with httpx.Client(timeout=5) as http:
         while time.monotonic() < deadline:
-            if http.get(f"http://127.0.0.1:{port}/health/ready").json().get("catalog") != "checking":
+            if not _checking(http, port):
                 return time.perf_counter()
             time.sleep(0.05)
     raise RuntimeError(f"the catalog check did not finish in {timeout:.0f} s")

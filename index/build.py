@@ -456,6 +456,11 @@ def validate_index(
         progress("validate", p + 1, len(rows))
 
 
+def _store(cache_dir: Path | str, store_dir: Path | str | None) -> IndexStore:
+    """Returns the index store: ``store_dir``, else the cache's ``index/``."""
+    return IndexStore(Path(store_dir) if store_dir is not None else Path(cache_dir) / "index")
+
+
 def load_stored(
     cad_root: Path | str,
     loaded_checkpoint: LoadedCheckpoint,
@@ -472,8 +477,7 @@ def load_stored(
     Whether the folder's content still matches is ``catalog_changes``' question: a service
     answers from this version at once and asks it in the background (``CADRET_CATALOG_CHECK``).
     """
-    cache_dir = Path(cache_dir)
-    store = IndexStore(Path(store_dir) if store_dir is not None else cache_dir / "index")
+    store = _store(cache_dir, store_dir)
     try:
         stored = store.load(
             expected_checkpoint_hash=loaded_checkpoint.content_hash,
@@ -499,14 +503,13 @@ def catalog_changes(manifest, cad_root: Path | str, cache_dir: Path | str,
     it is now (content hash, or the index type its size resolves to); None when it is current."""
     from geometry import GridSpec
 
-    m = manifest
     catalog = scan_catalog(cad_root, file_hasher(Path(cache_dir) / "voxels"),
-                           GridSpec(resolution=m.resolution, padding=m.padding))
-    if catalog.catalog_hash != m.catalog_hash:
-        return f"the catalog's content changed ({len(catalog.entries)} CADs now, {m.count} indexed)"
+                           GridSpec(resolution=manifest.resolution, padding=manifest.padding))
+    if catalog.catalog_hash != manifest.catalog_hash:
+        return f"the catalog's content changed ({len(catalog.entries)} CADs now, {manifest.count} indexed)"
     wanted = resolve_index_type(index_type, len(catalog.entries))
-    if wanted != m.index_type:
-        return f"{len(catalog.entries)} CADs resolve to a {wanted} index, the stored one is {m.index_type}"
+    if wanted != manifest.index_type:
+        return f"{len(catalog.entries)} CADs resolve to a {wanted} index, the stored one is {manifest.index_type}"
     return None
 
 
@@ -537,7 +540,7 @@ def load_or_build(
     from geometry import GridSpec
 
     cache_dir = Path(cache_dir)
-    store = IndexStore(Path(store_dir) if store_dir is not None else cache_dir / "index")
+    store = _store(cache_dir, store_dir)
     encoder = loaded_checkpoint.encoder
     spec = GridSpec(resolution=int(encoder.config.resolution))
     progress = progress or _noop

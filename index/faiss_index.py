@@ -133,9 +133,9 @@ def _normalise_rows(x: np.ndarray, name: str) -> np.ndarray:
 
 
 def ivf_nprobe(nlist: int) -> int:
-    """Returns the lists an IVF search probes: 1/64 of them, at least 32 (bench/bench_ann.py:
-    recall@100 0.9999 at 51,300 CADs with 32 of 906 lists, 0.9996 at 1M with 64 of 4,000, p50
-    0.07 / 0.53 ms; a quarter of the lists scanned 250k vectors per query at 1M)."""
+    """Returns the lists an IVF search probes: 1/64 of them, at least 32, which keeps recall@100
+    above 0.999 from 51,300 to 1M vectors well within the latency budget (bench/bench_ann.py,
+    docs/benchmarks/scale.md)."""
     return min(nlist, max(32, nlist // 64))
 
 

@@ -18,7 +18,7 @@ picks each scan's positive CAD (its proxy top-1 over the whole database) with th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import ClassVar, Protocol, runtime_checkable
 
 import torch
 
@@ -43,7 +43,11 @@ class Batch:
 
 @runtime_checkable
 class Objective(Protocol):
-    """A training loss over in-batch embeddings; ``source`` names the proxy matrix it needs."""
+    """A training loss over in-batch embeddings; ``source`` names the proxy matrix it needs.
+
+    ``reads_neighbours`` (class attribute, default False): the loss reads any (B, M) batch, so
+    scans may bring their proxy top-m CADs (``TrainConfig.neighbours``); False: it needs scan i's
+    top-1 at CAD i."""
 
     source: str
 
@@ -65,6 +69,7 @@ def _check_source(source: str) -> None:
 class TopKObjective:
     """The paper's loss: perturbed top-k of S against soft top-k targets of P (METHOD.md 5.1)."""
 
+    reads_neighbours: ClassVar[bool] = True
     k: int = 5
     sigma: float = 0.05
     num_samples: int = 1000
@@ -97,6 +102,7 @@ def _same_cad(batch: Batch) -> torch.Tensor:
 class TripletObjective:
     """Margin loss: s(scan, proxy top-1) > s(scan, other in-batch CAD) + margin, mean over negatives."""
 
+    reads_neighbours: ClassVar[bool] = False
     margin: float = 0.2
     source: str = "combined"
 
@@ -120,6 +126,7 @@ class TripletObjective:
 class EmbeddingMSEObjective:
     """Mean squared error between the in-batch cosine matrix S and the proxy P."""
 
+    reads_neighbours: ClassVar[bool] = True
     source: str = "combined"
 
     def __post_init__(self) -> None:
@@ -138,6 +145,7 @@ class ListwiseObjective:
     """Listwise distillation: each scan's softmax over the CADs of S / temperature is pulled onto
     that of P / target_temperature (the proxy's top-1 and top-5 differ by ~0.02, hence 0.02)."""
 
+    reads_neighbours: ClassVar[bool] = True
     temperature: float = 0.05
     target_temperature: float = 0.02
     source: str = "combined"

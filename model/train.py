@@ -24,14 +24,7 @@ import torch
 
 from model.data import CadDatabase, TrainingScans, ValidationSet
 from model.encoder import Encoder, EncoderConfig, embed_numpy
-from model.objectives import (
-    Batch,
-    EmbeddingMSEObjective,
-    ListwiseObjective,
-    Objective,
-    TopKObjective,
-    make_objective,
-)
+from model.objectives import Batch, ListwiseObjective, Objective, TopKObjective, make_objective
 from model.proxy.similarity import SOURCES
 from model.ranking import random_baseline, retrieval_accuracy
 
@@ -362,8 +355,7 @@ def train(
         raise ValueError(f"proxy matrix has shape {similarity.shape}, expected {(len(scans), len(database))}")
     if len(scans) < config.batch_size:
         raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
-    # the triplet loss reads scan i's positive on the diagonal, which top-m batches do not keep
-    if config.neighbours > 0 and not isinstance(objective, TopKObjective | ListwiseObjective | EmbeddingMSEObjective):
+    if config.neighbours > 0 and not getattr(objective, "reads_neighbours", False):
         raise ValueError("`neighbours` needs the top-k, listwise or embedding MSE objective")
     if resume is not None:
         _check_resume(config, resume)

@@ -101,8 +101,8 @@ def clean_store(settings: Settings, jobs: RebuildManager) -> list[str]:
 
 
 def _release_freed_memory() -> None:
-    """Hands the heap freed by the catalog walk (~17 MB of RSS at 51,300 CADs) back to the
-    kernel: it ran after startup's objects were frozen, and each server process would keep it."""
+    """Hands the heap freed by the catalog walk back to the kernel: it ran after startup's
+    objects were frozen, and each server process would otherwise keep it."""
     gc.collect()
     try:
         import ctypes
@@ -115,8 +115,8 @@ def _release_freed_memory() -> None:
 def _check_catalog(app: FastAPI, serving) -> None:
     """Compares the version served since startup with the CAD folder as it is now; when the
     folder changed, a rebuild job builds the new version and swaps it in as an admin rebuild does
-    (the stored version answers meanwhile). Runs after ready: a warm start does not wait for a
-    walk of the whole catalog (51,300 models: ~2-4 s)."""
+    (the stored version answers meanwhile). Runs after ready, so a warm start does not wait for a
+    walk of the whole catalog."""
     from index.build import catalog_changes
 
     settings: Settings = app.state.settings

@@ -4,9 +4,9 @@ Each variant is the project's own training loop (``model.train.train``) with one
 ``model.objectives`` and the proxy P of the train split: triplet loss with proxy positives,
 embedding MSE to P, top-k with k = 1, top-k with k = 5 on geometric-only / perceptual-only /
 combined P. Training data is ``model.data.TrainingScans`` (no associations) — exactly the
-path ``cadret train`` uses — with a budget of exactly ``context.steps`` optimiser steps (the
-fast architecture; ``context.train_neighbours`` for proxy-neighbour batches) so that all variants train in minutes on 2 cores; the trained encoders are
-cached like the other baselines.
+path ``cadret train`` uses — for exactly ``context.steps`` optimiser steps of the fast
+architecture, on proxy-neighbour batches (``context.train_neighbours``) where the loss reads
+them; the trained encoders are cached like the other baselines.
 """
 
 from __future__ import annotations
@@ -81,8 +81,9 @@ def score_objective(benchmark, context, objective: str, name: str) -> MethodResu
     if len(scans) > context.steps * batch:
         epoch_rows = np.sort(np.random.default_rng(context.seed + 1).choice(
             len(scans), context.steps * batch, replace=False))
-    # the triplet loss reads its positive on the diagonal: it keeps the paper's top-1 batch
-    neighbours = 0 if objective == "triplet" else context.train_neighbours
+    from model.objectives import make_objective
+
+    neighbours = context.train_neighbours if make_objective(objective).reads_neighbours else 0
     config = TrainConfig(
         batch_size=batch, epochs=epochs, seed=context.seed, device="cpu", objective=objective,
         threads=context.threads, val_every=epochs, max_steps=context.steps, neighbours=neighbours,
