@@ -61,6 +61,13 @@ def register_predicted(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mask-outside", choices=("nearest", "unobserved"), default="nearest",
                    help="mask voxels beyond the source crop grid: nearest source voxel (default) "
                         "or unobserved (docs/SCANS.md)")
+    p.add_argument("--boxes", choices=("detector", "fitted"), default="detector",
+                   help="detector: the ground truth perturbed as a detector predicts it (default); "
+                        "fitted: the minimal-area box of the object's observed points, as the "
+                        "service fits a point query's box")
+    p.add_argument("--fitted-heading", choices=("nearest", "canonical"), default="canonical",
+                   help="with --boxes fitted: the fit's canonical heading, front unknown as in a real "
+                        "query (default), or its quarter turn nearest the ground truth's (training)")
     p.set_defaults(func=_run_predicted)
 
 
@@ -71,8 +78,8 @@ def _run_predicted(args: argparse.Namespace) -> int:
 
     m = repredict_scans(args.scans, args.out, seed=args.seed, splits=args.splits, link=args.link,
                         workers=args.workers, mask_outside=args.mask_outside,
-                        progress=sys.stderr.isatty())
+                        progress=sys.stderr.isatty(), boxes=args.boxes, heading=args.fitted_heading)
     counts = ", ".join(f"{s} {v['objects']}" for s, v in m["predicted"]["stats"].items())
-    print(f"synth predicted: re-cropped {counts} objects in predicted boxes (seed {args.seed}) "
+    print(f"synth predicted: re-cropped {counts} objects in {args.boxes} boxes (seed {args.seed}) "
           f"in {m['_timing_s']['total']:.1f} s -> {args.out}")
     return 0

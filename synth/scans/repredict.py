@@ -55,6 +55,12 @@ SPLITS = ("train", "val", "test")
 COPIED = ("evaluation.json", "splits.json", "full_annotations.json")
 MASK_OUTSIDE = ("nearest", "unobserved")
 MAX_DRAWS = 8  # box draws per object before keeping the fullest crop
+# where the new boxes come from: a detector's perturbation of the ground truth, or the
+# minimal-area box of the object's observed points (the service's fit for a point query)
+BOX_SOURCES = ("detector", "fitted")
+# the heading of a fitted box: its quarter turn nearest the ground truth's (the answer of an
+# ideal heading search), or the fit's own canonical one (front unknown, as a real query)
+FITTED_HEADINGS = ("nearest", "canonical")
 
 
 class SourceScansError(ValueError):
@@ -134,6 +140,38 @@ def predicted_crop(
     return crop, {"draws": draw, "voxels": voxels, "outside": share}
 
 
+def nearest_turn(box: OrientedBox, reference: OrientedBox) -> OrientedBox:
+    """Returns the quarter turn of `box` about its +Y whose axes are nearest `reference`'s."""
+    turns = [box.turned(k) for k in range(4)]
+    return max(turns, key=lambda b: float(np.trace(reference.rotation.T @ b.rotation)))
+
+
+def fitted_crop(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray | None, gt_box: OrientedBox,
+    source_mask: np.ndarray, spec: GridSpec, seed: int, heading: str = "canonical",
+    outside: str = "nearest",
+) -> tuple[Crop, dict]:
+    """Returns the crop of a fused mesh in the minimal-area box of the object's points.
+
+    points (N, 3): the object's observed vertices (its instance segment), or None when it has
+    none, where the ground-truth box is kept (facts "fallback" 1). heading: see FITTED_HEADINGS.
+    """
+    from readers.scannet import minimal_area_box
+    from synth.scans.crops import object_crop
+
+    if heading not in FITTED_HEADINGS:
+        raise ValueError(f"`heading` must be one of {FITTED_HEADINGS}, got {heading!r}")
+    fallback = points is None or len(points) == 0
+    box = gt_box if fallback else minimal_area_box(points, up="z")
+    if not fallback and heading == "nearest":
+        box = nearest_turn(box, gt_box)
+    crop = object_crop(vertices, faces, None, box, spec, seed=seed % (2**31))
+    mask, share = resample_mask(source_mask, gt_box, crop.box, spec, outside)
+    crop.mask = mask | crop.occupancy
+    return crop, {"draws": 1, "voxels": int(crop.occupancy.sum()), "outside": share,
+                  "fallback": int(fallback)}
+
+
 @dataclass
 class _SceneJob:
     """One scene's objects to re-crop (picklable)."""
@@ -150,20 +188,34 @@ class _SceneJob:
     seed: int
     min_voxels: int
     outside: str
+    boxes: str = "detector"
+    heading: str = "canonical"
 
 
 def _recrop_scene(job: _SceneJob) -> list[dict]:
     """Returns one record per object of the scene: packed grids, scale, predicted box, facts."""
     from readers.ply import read_ply
+    from readers.scannet import read_scene
 
     spec = GridSpec(job.resolution, job.padding)
-    ply = read_ply(job.ply)
-    vertices, faces = ply.points, ply.faces  # (V, 3), (F, 3)
+    instances = {}
+    if job.boxes == "fitted":
+        scene = read_scene(Path(job.ply).parent)
+        vertices, faces = scene.vertices, scene.faces
+        instances = {inst.object_id: inst.points for inst in scene.instances}
+    else:
+        ply = read_ply(job.ply)
+        vertices, faces = ply.points, ply.faces  # (V, 3), (F, 3)
     out = []
     for i, key in enumerate(job.keys):
         gt = OrientedBox(job.centers[i], job.extents[i], job.rotations[i])
-        crop, facts = predicted_crop(vertices, faces, gt, job.masks[i], spec, object_seed(job.seed, key),
-                                     job.min_voxels, job.outside)
+        if job.boxes == "fitted":
+            points = instances.get(int(key.rsplit(":", 1)[1]))
+            crop, facts = fitted_crop(vertices, faces, points, gt, job.masks[i], spec,
+                                      object_seed(job.seed, key), job.heading, job.outside)
+        else:
+            crop, facts = predicted_crop(vertices, faces, gt, job.masks[i], spec,
+                                         object_seed(job.seed, key), job.min_voxels, job.outside)
         out.append({"row": job.rows[i], "box": crop.box, "scale": crop.scale,
                     "occupancy": crop.occupancy, "mask": crop.mask, **facts})
     return out
@@ -208,6 +260,8 @@ def repredict_scans(
     workers: int = 1,
     mask_outside: str = "nearest",
     progress: bool = False,
+    boxes: str = "detector",
+    heading: str = "canonical",
 ) -> dict:
     """Writes a predicted-box copy of the scans folder `scans` into `out`; returns its manifest.
 
@@ -216,6 +270,9 @@ def repredict_scans(
     link: hard-link the unchanged files instead of copying them (same bytes either way; the
         source is never written to, and its writers replace files rather than edit them).
     mask_outside: how mask voxels beyond the source crop grid are set (`resample_mask`).
+    boxes: "detector" (perturbed ground truth) or "fitted" (minimal-area box of the object's
+        instance points, read from the scene's segments and aggregation); heading: the fitted
+        box's heading (FITTED_HEADINGS).
     """
     splits = tuple(splits)
     if not splits or len(set(splits)) != len(splits) or not set(splits) <= set(SPLITS):
@@ -224,6 +281,10 @@ def repredict_scans(
         raise ValueError(f"`workers` must be >= 1, got {workers}")
     if mask_outside not in MASK_OUTSIDE:
         raise ValueError(f"`mask_outside` must be one of {MASK_OUTSIDE}, got {mask_outside!r}")
+    if boxes not in BOX_SOURCES:
+        raise ValueError(f"`boxes` must be one of {BOX_SOURCES}, got {boxes!r}")
+    if heading not in FITTED_HEADINGS:
+        raise ValueError(f"`heading` must be one of {FITTED_HEADINGS}, got {heading!r}")
     src_dir, out_dir = Path(scans), Path(out)
     source = _read_source(src_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
@@ -235,13 +296,14 @@ def repredict_scans(
     # the manifest is written last inside the staging folder; the rename publishes it whole
     with staged_folder(out_dir, "crops") as staging:
         manifest = _repredict_into(src_dir, staging, source, int(seed), splits, link, workers,
-                                   mask_outside, progress)
+                                   mask_outside, progress, boxes, heading)
     manifest["_timing_s"] = {"total": round(time.perf_counter() - t0, 3)}
     return manifest
 
 
 def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, splits: tuple[str, ...],
-                    link: bool, workers: int, mask_outside: str, progress: bool) -> dict:
+                    link: bool, workers: int, mask_outside: str, progress: bool,
+                    boxes: str = "detector", heading: str = "canonical") -> dict:
     from synth.scans.simulate import _pool_map
 
     config = source.get("config", {})
@@ -269,7 +331,8 @@ def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, split
             jobs.append(_SceneJob(str(ply), rows, [str(keys[i]) for i in rows],
                                   source_crops.box_center[r], source_crops.box_extents[r],
                                   source_crops.box_rotation[r], source_crops.mask[r],
-                                  source_crops.resolution, padding, seed, min_voxels, mask_outside))
+                                  source_crops.resolution, padding, seed, min_voxels, mask_outside,
+                                  boxes, heading))
         records = [rec for recs in _pool_map(_recrop_scene, jobs, workers, f"{split} scenes", progress)
                    for rec in recs]
         records.sort(key=lambda rec: rec["row"])  # the source's order
@@ -289,6 +352,8 @@ def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, split
             "redrawn": sum(1 for rec in records if rec["draws"] > 1),
             "mean_mask_outside_source": round(float(np.mean(outside)), 6) if n else 0.0,
         }
+        if boxes == "fitted":
+            stats[split]["no_points_gt_box_kept"] = sum(rec.get("fallback", 0) for rec in records)
 
     files = {name: sha256_file(staging / name) for name in [*COPIED, *[f"crops/{s}.npz" for s in SPLITS]]}
     manifest = {k: v for k, v in source.items() if k not in ("files", "boxes")}
@@ -299,12 +364,15 @@ def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, split
             "method": METHOD,
             "seed": seed,
             "splits": list(splits),
+            "box_source": boxes,
+            **({"fitted_heading": heading} if boxes == "fitted" else {}),
             "source": {"path": str(src_dir.resolve()),
                        "manifest_sha256": sha256_file(src_dir / "manifest.json"),
                        "seed": source.get("seed")},
-            "perturbation": {"center_abs_m": detector.CENTER_ABS, "center_rel": detector.CENTER_REL,
-                             "extent_log_sigma": detector.EXTENT_LOG, "heading_deg": detector.HEADING_DEG,
-                             "flip_prob": detector.FLIP_PROB},
+            **({"perturbation": {"center_abs_m": detector.CENTER_ABS, "center_rel": detector.CENTER_REL,
+                                 "extent_log_sigma": detector.EXTENT_LOG,
+                                 "heading_deg": detector.HEADING_DEG, "flip_prob": detector.FLIP_PROB}}
+               if boxes == "detector" else {}),
             "mask": {"method": "source crop mask resampled (nearest voxel) into the predicted box; "
                                "occupied voxels observed", "outside": mask_outside},
             "min_crop_voxels": min_voxels, "max_draws": MAX_DRAWS,

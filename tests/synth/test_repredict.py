@@ -236,3 +236,60 @@ def test_bad_inputs_fail_before_any_output(tiny_seen_scans, rp_pred, tmp_path):
     with pytest.raises(SourceScansError, match=f"{scene}_vh_clean_2.ply"):
         repredict_scans(broken, tmp_path / "out")
     assert not (tmp_path / "out").exists() and not (tmp_path / ".out.partial").exists()
+
+
+def _instance_points(scene_dir: Path, object_id: int) -> np.ndarray:
+    """The object's vertices, read straight from the scene's segments and aggregation files."""
+    from readers.ply import read_ply
+
+    sid = scene_dir.name
+    verts = read_ply(scene_dir / f"{sid}_vh_clean_2.ply").points
+    segs = np.asarray(json.loads((scene_dir / f"{sid}_vh_clean_2.0.010000.segs.json").read_text())["segIndices"])
+    groups = json.loads((scene_dir / f"{sid}.aggregation.json").read_text())["segGroups"]
+    own = next(g["segments"] for g in groups if int(g["objectId"]) == object_id)
+    return verts[np.isin(segs, own)]
+
+
+@pytest.mark.parametrize("heading", ["nearest", "canonical"])
+def test_fitted_boxes_enclose_the_instance_points_at_minimal_floor_area(tiny_seen_scans, tmp_path, heading):
+    from readers.crops import read_crops
+    from synth.scans.repredict import repredict_scans
+
+    out = tmp_path / heading
+    repredict_scans(tiny_seen_scans, out, splits=("train", "val", "test"), boxes="fitted", heading=heading)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["predicted"]["box_source"] == "fitted" and manifest["predicted"]["fitted_heading"] == heading
+    checked = 0
+    for split in ("train", "val", "test"):
+        src = read_crops(tiny_seen_scans / "crops" / f"{split}.npz")
+        new = read_crops(out / "crops" / f"{split}.npz")
+        assert new.object_key.tolist() == src.object_key.tolist()
+        for i, key in enumerate(src.object_key.tolist()):
+            scene, oid = key.rsplit(":", 1)
+            pts = _instance_points(tiny_seen_scans / "scans" / scene, int(oid))
+            box, gt = new.box(i), src.box(i)
+            np.testing.assert_allclose(box.rotation[:, 1], [0, 0, 1], atol=1e-9)  # upright
+            local = box.world_to_box(pts)
+            assert np.all(np.abs(local) <= box.extents / 2 + 1e-6)  # encloses every point
+            # tight: every face of the box touches a point
+            np.testing.assert_allclose(np.abs(local).max(0), box.extents / 2, atol=1e-6)
+            # minimal floor area against a brute-force sweep of headings (1-degree steps)
+            fl = pts[:, :2]
+            areas = []
+            for a in np.radians(np.arange(0.0, 90.0, 1.0)):
+                u, v = fl @ [np.cos(a), np.sin(a)], fl @ [-np.sin(a), np.cos(a)]
+                areas.append(np.ptp(u) * np.ptp(v))
+            assert box.extents[0] * box.extents[2] <= min(areas) + 1e-9
+            cos_x = float(gt.rotation[:, 0] @ box.rotation[:, 0])
+            if heading == "nearest":
+                assert cos_x >= np.cos(np.radians(45.0)) - 1e-9  # the quarter turn nearest the truth
+            else:
+                assert box.extents[0] >= box.extents[2] - 1e-9  # the fit's canonical heading
+            checked += 1
+    assert checked >= 10
+    stats = manifest["predicted"]["stats"]["test"]
+    assert stats["no_points_gt_box_kept"] == 0 and stats["empty_crops"] == 0
+    with pytest.raises(ValueError, match="boxes"):
+        repredict_scans(tiny_seen_scans, tmp_path / "x", boxes="guessed")
+    with pytest.raises(ValueError, match="heading"):
+        repredict_scans(tiny_seen_scans, tmp_path / "x", boxes="fitted", heading="front")
