@@ -14,6 +14,9 @@
         version is live and that it is the one /health/ready serves.
     container_probe.py same A.json B.json
         exits 1 unless two saved answers give the same CAD ids in the same order.
+    container_probe.py burst --port P --requests N [--threads T] [--version V]
+        N POST /retrieve from T threads; exits 1 unless every answer is 200 (and names index
+        version V when given); prints the status counts and the p50 / max latency.
 """
 
 from __future__ import annotations
@@ -145,6 +148,40 @@ def retrieve(port: int, out: str, top_k: int = 5) -> int:
     return 0
 
 
+def _retrieve_once(port: int, body: bytes) -> tuple[int, str | None, float]:
+    request = urllib.request.Request(f"http://127.0.0.1:{port}/retrieve", data=body, method="POST",
+                                     headers={"Content-Type": "application/json"})
+    start = time.monotonic()
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            status, version = response.status, json.loads(response.read()).get("index_version")
+    except urllib.error.HTTPError as exc:
+        status, version = exc.code, None
+    except OSError:
+        status, version = 0, None  # refused or dropped: no HTTP answer at all
+    return status, version, (time.monotonic() - start) * 1000
+
+
+def burst(port: int, requests: int, threads: int, version: str | None) -> int:
+    """Sends `requests` one-object retrievals from `threads` threads; all must answer 200."""
+    from collections import Counter
+    from concurrent.futures import ThreadPoolExecutor
+
+    packed, scale = box_grid((1.2, 0.75, 0.6))
+    body = json.dumps({"objects": [{"voxels": {"packed": packed}, "resolution": RESOLUTION, "scale": scale}],
+                       "top_k": 5}).encode()
+    with ThreadPoolExecutor(threads) as pool:
+        answers = list(pool.map(lambda _: _retrieve_once(port, body), range(requests)))
+    statuses = Counter(a[0] for a in answers)
+    versions = Counter(a[1] for a in answers if a[0] == 200)
+    ms = sorted(a[2] for a in answers)
+    print(f"burst: {requests} POST /retrieve from {threads} threads: statuses {dict(statuses)}, "
+          f"versions {dict(versions)}, p50 {ms[len(ms) // 2]:.0f} ms, max {ms[-1]:.0f} ms")
+    if statuses.get(200, 0) != requests:
+        return 1
+    return 0 if version is None or set(versions) == {version} else 1
+
+
 def processes(port: int, expect: int, tries: int = 60) -> int:
     """Counts the server processes answering /health/ready (a new connection each time)."""
     pids = set()
@@ -207,6 +244,11 @@ def main(argv: list[str] | None = None) -> int:
     p_versions = sub.add_parser("versions")
     p_versions.add_argument("--port", type=int, required=True)
     p_versions.add_argument("--token-file", required=True)
+    p_burst = sub.add_parser("burst")
+    p_burst.add_argument("--port", type=int, required=True)
+    p_burst.add_argument("--requests", type=int, default=50)
+    p_burst.add_argument("--threads", type=int, default=4)
+    p_burst.add_argument("--version", default=None)
     p_same = sub.add_parser("same")
     p_same.add_argument("a")
     p_same.add_argument("b")
@@ -219,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         return processes(args.port, args.expect)
     if args.verb == "versions":
         return versions(args.port, args.token_file)
+    if args.verb == "burst":
+        return burst(args.port, args.requests, args.threads, args.version)
     return same(args.a, args.b)
 
 
