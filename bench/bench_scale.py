@@ -4,7 +4,7 @@
     nice .venv/bin/python bench/bench_scale.py build --cads DB --work DIR [--types flat hnsw]
     nice .venv/bin/python bench/bench_scale.py serve --cads DB --work DIR [--starts 3]
     nice .venv/bin/python bench/bench_pipeline.py --cads DB --cache DIR/cache   # /retrieve p50/p99
-    nice .venv/bin/python bench/bench_scale.py rerank --work DIR   # re-ranking, cold/warm page cache
+    nice .venv/bin/python bench/bench_scale.py rerank --work DIR [--rows 1000000]   # re-ranking, cold/warm page cache
 
 ``build`` runs `cadret index build` as a child process, once per index type, into
 ``DIR/cache`` (voxel and embedding caches) and ``DIR/store-<type>``: the first is the cold
@@ -213,10 +213,47 @@ def serve(args) -> list[dict]:
     return rows
 
 
+def _tiled_index(stored, rows: int, folder: Path, seed: int = 0):
+    """Returns a stand-in of the store's index with `rows` CADs: its grids tiled into a
+    memory-mapped ``folder/grids.npy`` (written once), embeddings, scales and grid counts tiled
+    in memory, and a map from each stored row to its copies (a catalog of near-duplicates whose
+    neighbours lie anywhere in the file, as in catalog order)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    index = stored.index
+    n = index.size
+    copies = -(-rows // n)
+    order = np.random.default_rng(seed).permutation(n * copies)[:rows]  # tiled row -> its slot
+    source = order % n  # the stored row each tiled row copies
+    path = folder / "grids.npy"
+    shape = (rows, index.grids.shape[1])
+    if not path.is_file() or np.load(path, mmap_mode="r").shape != shape:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / "grids.npy.partial"
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=index.grids.dtype, shape=shape)
+        for lo in range(0, rows, 65536):
+            out[lo:lo + 65536] = index.grids[source[lo:lo + 65536]]
+        out.flush()
+        del out
+        os.replace(tmp, path)
+    tiled = SimpleNamespace(
+        size=rows, grids=np.load(path, mmap_mode="r"), embeddings=np.asarray(index.embeddings)[source],
+        scales=np.asarray(index.scales)[source], grid_counts=np.asarray(index.grid_counts)[source])
+    by_source = np.argsort(source, kind="stable")
+    starts = np.searchsorted(source[by_source], np.arange(n + 1))
+    return tiled, path, (by_source, starts)
+
+
 def rerank(args) -> list[dict]:
     """Re-ranking (4 headings, N = RERANK) with the CAD grids' pages warm, then evicted before
     every query: the grids are read from the memory-mapped ``grids.npy`` (madvise DONTNEED drops
-    this process's mapping of them, posix_fadvise DONTNEED the page cache's copy)."""
+    this process's mapping of them, posix_fadvise DONTNEED the page cache's copy). With
+    ``--rows`` above the store's size, the store is tiled to that many CADs (``_tiled_index``)
+    and each learned candidate is one of its copies drawn at random; warm then means the whole
+    file read into the page cache first, as a long-running server's would be. Each state is
+    timed without and with the candidates' pages advised first (``index.rerank.PREFETCH``)."""
     import mmap
 
     import numpy as np
@@ -226,10 +263,21 @@ def rerank(args) -> list[dict]:
 
     stored = IndexStore(args.work / "cache" / "index").load()
     index = stored.index
-    base = index.grids
+    rng = np.random.default_rng(1)
+    if args.rows and args.rows > index.size:
+        target, grids_file, (by_source, starts) = _tiled_index(stored, args.rows, args.work / f"rerank-{args.rows}")
+
+        def copy_of(rows: np.ndarray) -> np.ndarray:
+            lo, hi = starts[rows], starts[rows + 1]
+            return by_source[lo + (rng.random(rows.shape) * (hi - lo)).astype(np.int64)]
+    else:
+        target, grids_file = index, stored.path / "grids.npy"
+
+        def copy_of(rows: np.ndarray) -> np.ndarray:
+            return rows
+    base = target.grids
     while base is not None and not isinstance(getattr(base, "_mmap", None), mmap.mmap):
         base = base.base
-    grids_file = stored.path / "grids.npy"
 
     def evict() -> None:
         base._mmap.madvise(mmap.MADV_DONTNEED)
@@ -239,22 +287,33 @@ def rerank(args) -> list[dict]:
         finally:
             os.close(fd)
 
-    rng = np.random.default_rng(1)
+    def read_all() -> None:
+        with open(grids_file, "rb") as handle:
+            while handle.read(1 << 24):
+                pass
+
+    import index.rerank as rerank_module
+
     rows = []
-    for kind in ("warm", "cold"):
+    for kind, prefetch in (("warm", False), ("warm", True), ("cold", False), ("cold", True)):
+        rerank_module.PREFETCH = prefetch
+        if kind == "warm":
+            read_all()
         times = []
         for _ in range(args.queries):
             q = rng.choice(index.size, size=4, replace=False)
             occ = np.unpackbits(np.asarray(index.grids[q]), axis=1).reshape(4, 32, 32, 32).astype(bool)
             emb = np.asarray(index.embeddings[q])
             _, cand = index.search(emb, RERANK)
+            cand = np.where(cand >= 0, copy_of(np.maximum(cand, 0)), -1)
             if kind == "cold":
                 evict()
             t = time.perf_counter()
-            rank_candidates(index, occ, index.scales[q].astype(np.float32), emb, cand, Ranking(5, RERANK))
+            rank_candidates(target, occ, index.scales[q].astype(np.float32), emb, cand, Ranking(5, RERANK))
             times.append((time.perf_counter() - t) * 1e3)
-        row = {"stage": "rerank", "page_cache": kind, "candidates": RERANK, "p50_ms": round(statistics.median(times), 2),
-               "p99_ms": round(float(np.percentile(times, 99)), 2), "queries": args.queries}
+        row = {"stage": "rerank", "page_cache": kind, "prefetch": prefetch, "rows": int(target.size), "candidates": RERANK,
+               "p50_ms": round(statistics.median(times), 2), "p99_ms": round(float(np.percentile(times, 99)), 2),
+               "queries": args.queries}
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows
@@ -274,6 +333,8 @@ def main() -> int:
     ap.add_argument("--requests-during-check", action="store_true",
                     help="serve: time /retrieve (one voxel object) while the catalog is checked, then after")
     ap.add_argument("--queries", type=int, default=100, help="re-ranked objects per page-cache state")
+    ap.add_argument("--rows", type=int, default=0,
+                    help="rerank: tile the store to this many CADs (e.g. 1000000; a 4 GB grids file)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     if args.what != "rerank" and args.cads is None:

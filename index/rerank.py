@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry.overlap import pack_grids, packed_overlap, scale_agreement, surface_shell
+from index.store import prefetch_rows
 
 HEADING_TURNS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 2), 4: (0, 1, 2, 3)}
 """``heading_search`` -> the quarter turns about the box's up axis tried per object."""
@@ -31,6 +32,10 @@ COSINE_WEIGHT = 0.1
 
 RERANK = 200
 """Learned candidates re-ranked by default (docs/EXPERIMENTS.md)."""
+
+PREFETCH = True
+"""Advise the kernel of the candidates' mapped grid pages before gathering them
+(``index.store.prefetch_rows``; bench/bench_scale.py rerank measures both)."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,8 @@ def geometry_scores(index, rows: np.ndarray, grids: np.ndarray, scales: np.ndarr
     proportions (H, 3) and the CADs at ``rows`` (C,): the overlap of the query's surface shell
     with each CAD's (``CadIndex.grids``) times proportion agreement. Surfaces with surfaces: a
     scan shows a surface, and a CAD's own solid grid as query still scores 1."""
+    if PREFETCH:
+        prefetch_rows(index.grids, rows)
     queries = pack_grids(surface_shell(grids))
     overlap = packed_overlap(queries, index.grids[rows], ranking.overlap, index.grid_counts[rows])
     return overlap * scale_agreement(scales, index.scales[rows], ranking.scale_tau)

@@ -533,3 +533,45 @@ class IndexStore:
             return stored.manifest, True
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _mapping(array):
+    """Returns (the mmap.mmap under `array`, the offset of its first byte there), or None."""
+    import mmap
+
+    base = array
+    while base is not None and not isinstance(getattr(base, "_mmap", None), mmap.mmap):
+        base = getattr(base, "base", None)
+    if base is None:
+        return None
+    mm = base._mmap
+    start = np.frombuffer(mm, dtype=np.uint8).ctypes.data  # the mapping's first byte
+    return mm, array.ctypes.data - start
+
+
+def _row_ranges(first: int, row_bytes: int, rows: np.ndarray, page: int) -> list[tuple[int, int]]:
+    """Page-aligned (start, length) byte ranges of a mapping covering each of `rows`, whose row 0
+    starts `first` bytes into the mapping."""
+    starts = first + np.unique(np.asarray(rows, dtype=np.int64)) * row_bytes
+    aligned = starts - starts % page
+    return list(zip(aligned.tolist(), (starts + row_bytes - aligned).tolist(), strict=True))
+
+
+def prefetch_rows(array, rows: np.ndarray) -> int:
+    """Asks the kernel to read the pages of `array[rows]` ahead (MADV_WILLNEED) when `array` is
+    memory-mapped and C-contiguous; returns the number of rows advised (0 otherwise).
+
+    A gather from a mapped file faults its pages in one at a time; advised first, the reads of
+    every row are in flight together, so a catalog whose grids are not in the page cache pays
+    about one disk round trip per request instead of one per row.
+    """
+    import mmap
+
+    found = _mapping(array) if isinstance(array, np.ndarray) and array.flags.c_contiguous else None
+    if found is None or not hasattr(mmap, "MADV_WILLNEED") or array.ndim == 0:
+        return 0
+    mm, first = found
+    ranges = _row_ranges(first, array.strides[0], rows, mmap.PAGESIZE)
+    for start, length in ranges:
+        mm.madvise(mmap.MADV_WILLNEED, start, length)
+    return len(ranges)

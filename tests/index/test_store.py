@@ -161,3 +161,31 @@ def test_clean_prunes_beyond_keep_and_leaves_a_store_without_current_alone(tmp_p
     shutil.copytree(store.versions_dir / unnamed, store.versions_dir / copy)
     assert store.clean() == [copy] and store.list_versions() == [unnamed]
     assert IndexStore(tmp_path / "empty").clean() == []
+
+
+def test_prefetch_advises_exactly_the_mapped_pages_of_the_rows_asked(tmp_path):
+    import mmap
+
+    from index.store import _mapping, _row_ranges, prefetch_rows
+
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 255, size=(300, 4096), dtype=np.uint8)
+    np.save(tmp_path / "grids.npy", data)
+    mapped = np.load(tmp_path / "grids.npy", mmap_mode="r")
+    # the mapping's first byte is the file's: row 0 starts after the .npy header
+    mm, first = _mapping(mapped)
+    assert first == mapped.offset and len(mm) == (tmp_path / "grids.npy").stat().st_size
+    view = mapped[10:]
+    assert _mapping(view)[1] == mapped.offset + 10 * 4096  # views keep their place
+    rows = np.array([5, 0, 299, 5, 17])
+    ranges = _row_ranges(first, 4096, rows, mmap.PAGESIZE)
+    assert len(ranges) == 4  # each row once
+    for r, (start, length) in zip(sorted(set(rows.tolist())), ranges, strict=True):
+        lo, hi = first + r * 4096, first + (r + 1) * 4096
+        assert start % mmap.PAGESIZE == 0 and start <= lo and start + length == hi
+        assert bytes(mm[lo:hi]) == data[r].tobytes()  # the bytes advised are the row's
+    assert prefetch_rows(mapped, rows) == 4
+    np.testing.assert_array_equal(mapped[rows], data[rows])  # reading is unchanged
+    # nothing to advise for arrays in memory or strided views
+    assert prefetch_rows(np.asarray(data), rows) == 0
+    assert prefetch_rows(mapped[:, ::2], rows) == 0
