@@ -1,5 +1,5 @@
 """The retrieval pipeline's cost: /retrieve p50/p99 with the defaults (4 headings, re-rank 100)
-against ``heading_search: 1, rerank: 0``, and the re-ranking step alone.
+against ``heading_search: 1, rerank: 0`` and ``box_search: 4``, and the re-ranking step alone.
 
     nice .venv/bin/python bench/bench_pipeline.py [--cads DIR] [--cache DIR] [--requests 200]
 
@@ -31,6 +31,7 @@ from bench.serving import free_port, stop_server, wait_ready  # noqa: E402
 
 DEFAULTS = {}
 LEARNED_ONLY = {"heading_search": 1, "rerank": 0}
+BOX_SEARCH_4 = {"box_search": 4}
 
 
 def bodies(db: Path) -> dict[str, dict]:
@@ -52,9 +53,9 @@ def bodies(db: Path) -> dict[str, dict]:
     }
 
 
-def rerank_step(cache: Path, n: int, repeats: int = 200) -> tuple[float, float]:
+def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1) -> tuple[float, float]:
     """Returns (p50 ms, p99 ms) of rank_candidates over 4 headings and ``n`` candidates."""
-    from index.rerank import Ranking, rank_candidates
+    from index.rerank import BOX_SEARCH, Ranking, rank_candidates
     from index.store import IndexStore
 
     index = IndexStore(cache / "index").load().index
@@ -67,7 +68,8 @@ def rerank_step(cache: Path, n: int, repeats: int = 200) -> tuple[float, float]:
         emb = index.embeddings[q]
         _, cand = index.search(emb, n)
         t = time.perf_counter()
-        rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand, Ranking(5, n))
+        rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand,
+                        Ranking(5, n, box_scales=BOX_SEARCH[box_search]))
         times.append(time.perf_counter() - t)
     a = np.asarray(times[10:]) * 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
@@ -96,7 +98,8 @@ def main() -> int:
             db = args.cads or args.cache / "default-db-3049-seed0"
             for name, body in bodies(db).items():
                 payloads = {label: json.dumps({**body, **opts}).encode()
-                            for label, opts in (("defaults", DEFAULTS), ("heading 1, rerank 0", LEARNED_ONLY))}
+                            for label, opts in (("defaults", DEFAULTS), ("heading 1, rerank 0", LEARNED_ONLY),
+                                                ("box_search 4", BOX_SEARCH_4))}
                 times = {label: [] for label in payloads}
                 n = args.requests if "voxel" in name else max(20, args.requests // 4)
                 for i in range(n + 5):
@@ -116,9 +119,9 @@ def main() -> int:
         stop_server(proc)
     from index.rerank import RERANK
 
-    for n in sorted({100, RERANK}):
-        p50, p99 = rerank_step(args.cache, n)
-        print(f"re-ranking step alone (4 headings, N = {n}): p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+    for n, boxes in [(n, 1) for n in sorted({100, RERANK})] + [(RERANK, 4)]:
+        p50, p99 = rerank_step(args.cache, n, box_search=boxes)
+        print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}): p50 {p50:.2f} ms, p99 {p99:.2f} ms")
     return 0
 
 

@@ -62,7 +62,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -75,7 +75,7 @@ def main() -> int:
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
     from geometry.overlap import turn_grid, turn_scale
-    from index.rerank import HEADING_TURNS, Ranking, rank_candidates
+    from index.rerank import BOX_SCALES, BOX_SEARCH, HEADING_TURNS, Ranking, rank_candidates
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
@@ -113,11 +113,12 @@ def main() -> int:
         return np.argsort(-(iou * np.exp(-d / tau**2)), axis=1, kind="stable")[:, :n]
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
-                 extra_coarse=0):
+                 extra_coarse=0, boxes=None):
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
-                          heading_by="cosine" if heading_by == "cosine" else "score")
+                          heading_by="cosine" if heading_by == "cosine" else "score",
+                          box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes))
         scores = np.empty((bench.num_queries, bench.num_cads), dtype=np.float32)
         recall = []
         t0 = time.perf_counter()
@@ -143,7 +144,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -169,6 +170,12 @@ def main() -> int:
                    dict(served, rerank=0, extra_coarse=100)],
         "checkpoint": [dict(headings=1, rerank=0), dict(served, headings=1), served],
         "shell": [served, dict(served, headings=1), solid_grids, served, dict(served, headings=1)],
+        "align": [served, dict(served, boxes=BOX_SEARCH[4]),
+                  dict(served, boxes=[(sx, 1, sz) for sx in (0.9, 1.0) for sz in (0.9, 1.0)]),
+                  dict(served, boxes=[(sx, 1, sz) for sx in (0.88, 0.94, 1.0) for sz in (0.88, 0.94, 1.0)]),
+                  dict(served, boxes=[(s, 1, s) for s in (0.88, 0.94, 1.0)])],
+        "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),
+                     dict(served, overlap="tolerant", blend=0.25)],
         "shell-settings": [dict(served, tau=t, blend=b, rerank=n)
                            for t, b, n in ((0.2, 0.0, 200), (0.2, 0.25, 200), (0.15, 0.1, 200), (0.3, 0.1, 200),
                                            (0.2, 0.1, 100))],

@@ -98,12 +98,12 @@ def scene_queries(realdata: Path, resolution: int = 32) -> tuple[list[RealQuery]
 
 def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
-              heading_by: str = "score") -> dict:
+              heading_by: str = "score", box_search: int = 1) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
     quarter turns of each instance box, ``rerank`` candidates re-ranked (default: the service's;
-    ``headings=1, rerank=0`` is the learned embedding alone)."""
+    ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each."""
     from evaluation.baselines.rerank import database_index, ranked_rows
     from index.rerank import RERANK
     from model.checkpoint import load_checkpoint
@@ -130,7 +130,7 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
     top5 = [r.rows[:5] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, 5,
-                                               heading_by=heading_by)]
+                                               heading_by=heading_by, box_search=box_search)]
     rows = []
     for i, q in enumerate(queries):
         rows.append({
@@ -143,7 +143,7 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     real_hits = sum(any(t.startswith("real:") for t in r["top5"]) for r in rows)
     report = {
         **facts, "checkpoint": str(checkpoint), "cads": str(cads_dir), "database_cads": len(ids),
-        "heading_search": headings, "rerank": rerank, "heading_by": heading_by,
+        "heading_search": headings, "rerank": rerank, "heading_by": heading_by, "box_search": box_search,
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -196,7 +196,8 @@ def run_cli(args) -> int:
 
     realdata = args.realdata or default_realdata()
     report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures,
-                       headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by)
+                       headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
+                       box_search=args.box_search)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-OVERLAP_KINDS: tuple[str, ...] = ("iou", "coverage")
+OVERLAP_KINDS: tuple[str, ...] = ("iou", "coverage", "tolerant")
 
 
 def turn_grid(occupancy: np.ndarray, quarter_turns: int) -> np.ndarray:
@@ -28,6 +28,31 @@ def turn_scale(scale: np.ndarray, quarter_turns: int) -> np.ndarray:
     """Returns the scale vector of the turned box: X and Z swapped on odd turns."""
     scale = np.asarray(scale)
     return scale[[2, 1, 0]] if int(quarter_turns) % 2 else scale
+
+
+def resize_grid(occupancy: np.ndarray, factors) -> np.ndarray:
+    """Returns the (R, R, R) grid of the same object in its box scaled by ``factors`` (x, y, z)
+    about the box centre: a factor below 1 is a tighter box, so the object fills more of the grid.
+
+    Nearest-voxel resampling: new voxel i holds the old voxel under its centre, c + (i + 0.5 -
+    c) f with c = R / 2 (the padding is the same on every side, so the grid centre is the box
+    centre); voxels that fall outside the old grid are empty.
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    r = occ.shape[-1]
+    idx, inside = [], []
+    for f in np.asarray(factors, dtype=np.float64):
+        i = np.floor(r / 2 + (np.arange(r) + 0.5 - r / 2) * f).astype(np.int64)
+        inside.append((i >= 0) & (i < r))
+        idx.append(np.clip(i, 0, r - 1))
+    out = occ[np.ix_(*idx)]
+    return out & inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
+
+
+def resize_scale(scale: np.ndarray, factors) -> np.ndarray:
+    """Returns the unit-norm box proportions of the box scaled by ``factors``."""
+    s = np.asarray(scale, dtype=np.float64) * np.asarray(factors, dtype=np.float64)
+    return s / np.linalg.norm(s)
 
 
 def surface_shell(occupancy: np.ndarray) -> np.ndarray:
@@ -66,23 +91,52 @@ def popcounts(packed: np.ndarray) -> np.ndarray:
     return np.bitwise_count(_words(packed)).sum(axis=-1, dtype=np.int64)
 
 
-def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
-                   cad_counts: np.ndarray | None = None) -> np.ndarray:
-    """Returns (Q, C) overlap scores in [0, 1] of packed query grids (Q, B) and CAD grids (C, B).
+def dilate_packed(packed: np.ndarray) -> np.ndarray:
+    """Returns packed 32^3 grids (N, 4096) uint8 dilated by one voxel along each axis (the
+    6-neighbourhood), computed on the packed words: a z-row of 32 voxels is one big-endian
+    32-bit word, so a z step is a bit shift, a y step one word and an x step 32 words."""
+    packed = np.ascontiguousarray(packed, dtype=np.uint8)
+    if packed.shape[-1] != 4096:
+        raise ValueError(f"`packed` must hold 32^3 grids (4096 bytes a row), got {packed.shape[-1]}")
+    w = packed.view(">u4").astype(np.uint32).reshape(len(packed), 32, 32)  # [n, x, y] z-rows
+    out = w | (w << 1) | (w >> 1)
+    out[:, :, 1:] |= w[:, :, :-1]
+    out[:, :, :-1] |= w[:, :, 1:]
+    out[:, 1:, :] |= w[:, :-1, :]
+    out[:, :-1, :] |= w[:, 1:, :]
+    return out.reshape(len(packed), 1024).astype(">u4").view(np.uint8)
 
-    ``iou``: |q & c| / |q | c|; ``coverage``: |q & c| / |q|, the share of the query that the
-    CAD explains (blind to CAD voxels the scan does not show). ``cad_counts`` (C,) are the
-    CADs' popcounts when the caller holds them.
-    """
-    if kind not in OVERLAP_KINDS:
-        raise ValueError(f"`kind` must be one of {OVERLAP_KINDS}, got {kind!r}")
-    q, c = _words(queries), _words(cads)
+
+def _intersections(q: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(Q, C) popcounts of the AND of word rows q (Q, W) and c (C, W)."""
     # a row's count fits 16 bits at 32^3 (32,768 voxels): the narrow sum is 3x faster
     acc = np.uint16 if q.shape[-1] * q.itemsize * 8 < 1 << 16 else np.int64
     inter = np.empty((len(q), len(c)), dtype=np.int64)
     for i, row in enumerate(q):  # one query at a time: no (Q, C, words) temporary
         inter[i] = np.bitwise_count(c & row).sum(axis=-1, dtype=acc)
+    return inter
+
+
+def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
+                   cad_counts: np.ndarray | None = None) -> np.ndarray:
+    """Returns (Q, C) overlap scores in [0, 1] of packed query grids (Q, B) and CAD grids (C, B).
+
+    ``iou``: |q & c| / |q | c|; ``coverage``: |q & c| / |q|, the share of the query that the
+    CAD explains (blind to CAD voxels the scan does not show); ``tolerant`` (32^3 only):
+    (|q & D(c)| + |D(q) & c|) / (|q| + |c|) with D the one-voxel dilation, the share of each
+    surface within one voxel of the other, so a box a voxel off does not zero the overlap of
+    thin shells. ``cad_counts`` (C,) are the CADs' popcounts when the caller holds them.
+    """
+    if kind not in OVERLAP_KINDS:
+        raise ValueError(f"`kind` must be one of {OVERLAP_KINDS}, got {kind!r}")
+    q, c = _words(queries), _words(cads)
     nq = np.bitwise_count(q).sum(axis=-1, dtype=np.int64)[:, None]  # (Q, 1)
+    if kind == "tolerant":
+        nc = (popcounts(cads) if cad_counts is None else np.asarray(cad_counts))[None, :]
+        near = (_intersections(q, _words(dilate_packed(cads)))
+                + _intersections(_words(dilate_packed(queries)), c))
+        return near / np.maximum(nq + nc, 1)
+    inter = _intersections(q, c)
     if kind == "coverage":
         return inter / np.maximum(nq, 1)
     nc = (popcounts(cads) if cad_counts is None else np.asarray(cad_counts))[None, :]

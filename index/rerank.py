@@ -11,11 +11,18 @@ through ``rank_candidates``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from geometry.overlap import pack_grids, packed_overlap, scale_agreement, surface_shell
+from geometry.overlap import (
+    pack_grids,
+    packed_overlap,
+    resize_grid,
+    resize_scale,
+    scale_agreement,
+    surface_shell,
+)
 from index.store import prefetch_rows
 
 HEADING_TURNS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 2), 4: (0, 1, 2, 3)}
@@ -33,6 +40,19 @@ COSINE_WEIGHT = 0.1
 RERANK = 200
 """Learned candidates re-ranked by default (docs/EXPERIMENTS.md)."""
 
+BOX_SEARCH: dict[int, tuple[tuple[float, float, float], ...]] = {
+    1: ((1.0, 1.0, 1.0),),
+    4: ((1.0, 1.0, 1.0), (0.94, 1.0, 1.0), (1.0, 1.0, 0.94), (0.94, 1.0, 0.94)),
+}
+"""``box_search`` -> the box extents' factors (x, y, z) each heading is re-ranked under: the box as
+given, and 6% tighter along X, Z and both, since boxes fitted to scanned points come out looser
+than the object (docs/EXPERIMENTS.md, "box search")."""
+
+BOX_SCALES = BOX_SEARCH[1]
+"""The box factors re-ranking tries by default: the box as given. Searching 4 lifts Top1 1.30x on
+simulated fitted boxes, with true boxes equal, but lost 1 of 20 on the real scene
+(docs/EXPERIMENTS.md), so it is the request's choice."""
+
 PREFETCH = True
 """Advise the kernel of the candidates' mapped grid pages before gathering them
 (``index.store.prefetch_rows``; bench/bench_scale.py rerank measures both)."""
@@ -48,19 +68,26 @@ class Ranking:
     scale_tau: float = SCALE_TAU
     cosine_weight: float = COSINE_WEIGHT
     heading_by: str = "score"  # "score": each CAD's heading by its re-rank score; "cosine": by cosine
+    box_scales: tuple[tuple[float, float, float], ...] = BOX_SCALES  # re-ranked boxes per heading
 
 
 @dataclass(frozen=True)
 class Ranked:
     """An object's matches, best first: index ``rows``, the position in the object's headings
     each matched at, ``score`` in [0, 1], cosine ``similarity`` and re-rank ``geometry`` at that
-    heading (NaN where the index holds no grids)."""
+    heading (NaN where the index holds no grids), and the position in ``Ranking.box_scales`` of
+    the box each was re-ranked in (0, the box as given, when not re-ranked)."""
 
     rows: np.ndarray
     heading: np.ndarray
     score: np.ndarray
     similarity: np.ndarray
     geometry: np.ndarray
+    box: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.box is None:
+            object.__setattr__(self, "box", np.zeros(len(self.rows), dtype=np.int64))
 
 
 def geometry_scores(index, rows: np.ndarray, grids: np.ndarray, scales: np.ndarray,
@@ -96,7 +123,19 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
     Each CAD keeps its best heading: by the re-rank score when re-ranked (ties by cosine), by
     the cosine otherwise. The order is by score, then cosine, then index row. A re-ranked
     score is ``(1 - cosine_weight) geometry + cosine_weight cosine`` (cosine clipped to [0, 1]).
+    When re-ranking, each heading is also scored in the boxes of ``ranking.box_scales``
+    (``geometry.overlap.resize_grid``), and a CAD keeps its best heading and box.
     """
+    boxes = len(ranking.box_scales)
+    if boxes > 1 and ranking.rerank > 0 and index.grids is not None:
+        # every heading once more per box: each CAD keeps its best (heading, box) pair
+        grids = np.stack([resize_grid(g, f) for g in grids for f in ranking.box_scales])
+        scales = np.stack([resize_scale(s, f) for s in scales for f in ranking.box_scales]).astype(np.float32)
+        embeddings = np.repeat(embeddings, boxes, axis=0)
+        rows = np.repeat(np.asarray(rows), boxes, axis=0)
+        ranked = rank_candidates(index, grids, scales, embeddings, rows, replace(ranking, box_scales=((1.0, 1.0, 1.0),)))
+        return Ranked(ranked.rows, ranked.heading // boxes, ranked.score, ranked.similarity, ranked.geometry,
+                      ranked.heading % boxes)
     rows = np.asarray(rows)
     cand = np.unique(rows[rows >= 0])  # (C,) sorted
     empty = np.zeros(0)

@@ -40,6 +40,8 @@ def register(subparsers) -> None:
                         "{\"trs\": {translation, rotation, scale}, \"bbox\", \"center\"}")
     r.add_argument("--heading-search", type=int, choices=(1, 2, 4), default=4,
                    help="box headings tried per object (default 4: every quarter turn)")
+    r.add_argument("--box-search", type=int, choices=(1, 4), default=1,
+                   help="boxes each heading is re-ranked in (default 1: the box as given; 4: also 6%% tighter along X, Z, both)")
     r.add_argument("--rerank", type=int, default=None,
                    help="learned candidates re-ranked (default: the service's, 200; 0: off)")
     r.add_argument("--min-score", type=float, default=0.0, help="drop matches scoring below this")
@@ -166,7 +168,8 @@ def _query(args: argparse.Namespace) -> tuple[dict, dict]:
         if box is None:
             raise ValueError("--points needs --center and --extents (the object's box)")
         obj = {"points": _read_points(args.points), "box": box}
-    options = {"top_k": args.top_k, "heading_search": args.heading_search, "min_score": args.min_score}
+    options = {"top_k": args.top_k, "heading_search": args.heading_search, "box_search": args.box_search,
+               "min_score": args.min_score}
     if args.rerank is not None:
         options["rerank"] = args.rerank
     if args.category:

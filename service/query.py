@@ -29,7 +29,7 @@ from geometry import (
 )
 from geometry.crop import CROP_SAMPLE_DENSITY
 from geometry.overlap import turn_grid, turn_scale
-from index.rerank import HEADING_TURNS, Ranked, Ranking, rank_candidates
+from index.rerank import BOX_SEARCH, HEADING_TURNS, Ranked, Ranking, rank_candidates
 from readers.shapenet import resolve_category
 from service.batcher import SearchParams
 from service.errors import InvalidInputError, LimitExceededError
@@ -71,6 +71,10 @@ class QueryGrid:
     def box_matrix(self) -> np.ndarray:
         """(4, 4) the unit box onto ``box`` (``OrientedBox.matrix()``)."""
         return self.box.matrix()
+
+    def resized(self, factors) -> OrientedBox:
+        """Returns the query's box with its extents scaled by ``factors`` (x, y, z) about its centre."""
+        return OrientedBox(self.box.center, self.box.extents * np.asarray(factors, np.float64), self.box.rotation)
 
     def turned(self, quarter_turns: int) -> QueryGrid:
         """Returns the same object in its box turned by ``quarter_turns`` * 90 degrees about +Y."""
@@ -370,24 +374,26 @@ def search_filters(body: RetrieveRequest, index, version: str) -> tuple[np.ndarr
 
 
 def ranked_matches(index, headings: list[QueryGrid], turns: tuple[int, ...], ranked: Ranked,
-                   min_score: float) -> list[dict]:
+                   min_score: float, box_scales=((1.0, 1.0, 1.0),)) -> list[dict]:
     """Returns an object's matches {cad_id, synset, category, score, similarity, geometry,
-    heading_turns, rank, transform}, those scoring under ``min_score`` dropped; each transform
-    places the CAD in the box turned as it matched."""
+    heading_turns, box_scale, rank, transform}, those scoring under ``min_score`` dropped; each
+    transform places the CAD in the box turned and scaled (``box_scales``) as it matched."""
     out = []
     records = index.records
-    matrices = [h.box_matrix for h in headings]  # each heading's box, once
+    matrices = {}  # each (heading, box) pair's box, once
     geometry = [None if np.isnan(g) else g for g in ranked.geometry.tolist()]
-    for row, h, score, sim, geo in zip(ranked.rows.tolist(), ranked.heading.tolist(),
-                                       ranked.score.tolist(), ranked.similarity.tolist(), geometry,
-                                       strict=True):
+    for row, h, b, score, sim, geo in zip(ranked.rows.tolist(), ranked.heading.tolist(), ranked.box.tolist(),
+                                          ranked.score.tolist(), ranked.similarity.tolist(), geometry,
+                                          strict=True):
         if score < min_score:
             continue
         rec = records[row]
+        if (h, b) not in matrices:
+            matrices[h, b] = headings[h].box_matrix if b == 0 else headings[h].resized(box_scales[b]).matrix()
         out.append({"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
                     "score": score, "similarity": sim, "geometry": geo, "heading_turns": turns[h],
-                    "rank": len(out) + 1,
-                    "transform": (matrices[h] @ index.unit_boxes[row]).tolist()})
+                    "box_scale": [float(v) for v in box_scales[b]], "rank": len(out) + 1,
+                    "transform": (matrices[h, b] @ index.unit_boxes[row]).tolist()})
     return out
 
 
@@ -458,7 +464,7 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     headings = [q.turned(k) for q in queries for k in turns]  # object-major, H per object
     occ = np.stack([h.occupancy for h in headings])  # (Q H, R, R, R)
     scale = np.stack([h.scale for h in headings]).astype(np.float32)  # (Q H, 3)
-    ranking = Ranking(request.top_k, request.rerank)
+    ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search])
     search = SearchParams(serving.index, max(request.top_k, request.rerank), allowed, excluded)
     emb, _, rows = await embed_and_search(serving.encoder, occ, scale, search)
     n = len(turns)
@@ -469,7 +475,7 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
         ranked = rank_candidates(serving.index, np.stack([h.occupancy for h in own]),
                                  np.stack([h.scale for h in own]), emb[part], rows[part], ranking)
         results.append({
-            "matches": ranked_matches(serving.index, own, turns, ranked, request.min_score),
+            "matches": ranked_matches(serving.index, own, turns, ranked, request.min_score, ranking.box_scales),
             "confidence": object_confidence(ranked, confidence),
             "warnings": list(query.warnings),
         })

@@ -365,16 +365,22 @@ class RetrieveRequest(_Strict):
         "proportion agreement (blended with a tenth of the cosine); 0: rank by the embedding "
         "cosine alone",
     )
+    box_search: Literal[1, 4] = Field(
+        1,
+        description="boxes each heading is re-ranked in: 1 the box as given; 4 also 6% tighter "
+        "along X, Z and both, for boxes fitted to scanned points, which come out looser than the "
+        "object. Each CAD keeps its best box, reported as `box_scale`; only with `rerank` > 0",
+    )
     min_score: float = Field(
         0.0, ge=0.0, le=1.0, description="drop matches whose `score` is below this threshold"
     )
 
-    @field_validator("heading_search", mode="before")
+    @field_validator("heading_search", "box_search", mode="before")
     @classmethod
-    def _an_integer(cls, value):
+    def _an_integer(cls, value, info):
         # a Literal of ints would take True for 1 and "4" for 4
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"must be the integer 1, 2 or 4, got {value!r}")
+            raise ValueError(f"must be an integer ({info.field_name}: 1, 2 or 4 / 1 or 4), got {value!r}")
         return value
 
 
@@ -397,8 +403,8 @@ class SceneRequest(RetrieveRequest):
 
 # ------------------------------------------------------------------ response
 _EX_MATCH = {"cad_id": "03001627/6fd5a3b1c2e04f7d8a9b0c1d2e3f4a5b", "synset": "03001627", "category": "chair",
-             "score": 0.41, "similarity": 0.86, "geometry": 0.36, "heading_turns": 2, "rank": 1,
-             "transform": _EX_TRANSFORM}
+             "score": 0.41, "similarity": 0.86, "geometry": 0.36, "heading_turns": 2,
+             "box_scale": [0.94, 1.0, 1.0], "rank": 1, "transform": _EX_TRANSFORM}
 
 
 class Match(BaseModel):
@@ -419,6 +425,11 @@ class Match(BaseModel):
     heading_turns: int = Field(
         0, description="quarter turns about the box's up axis at which the CAD matched; "
         "`transform` places the CAD in the box so turned"
+    )
+    box_scale: list[float] = Field(
+        [1.0, 1.0, 1.0], min_length=3, max_length=3,
+        description="factors (x, y, z, in the box turned by `heading_turns`) of the box extents the "
+        "CAD was re-ranked in (`box_search`); `transform` places the CAD in that box",
     )
     rank: int = Field(description="1-based rank")
     transform: Mat4 = Field(

@@ -8,10 +8,14 @@ import pytest
 from geometry import OrientedBox, voxelize_crop
 from geometry.grid import GridSpec
 from geometry.overlap import (
+    dilate_packed,
     pack_grids,
     packed_overlap,
     popcounts,
+    resize_grid,
+    resize_scale,
     scale_agreement,
+    surface_shell,
     turn_grid,
     turn_scale,
 )
@@ -73,3 +77,51 @@ def test_surface_shell_keeps_the_occupied_voxels_with_an_empty_neighbour():
     assert surface_shell(full).sum() == 4**3 - 2**3
     both = surface_shell(np.stack([g, g]))
     assert both.shape == (2, 8, 8, 8) and np.array_equal(both[1], shell)
+
+
+@pytest.mark.parametrize("factors", [(0.94, 1.0, 1.0), (0.94, 1.0, 0.94), (0.8, 0.9, 1.1), (0.7, 1.0, 1.0)])
+def test_resized_grid_is_the_grid_of_the_same_points_in_the_scaled_box(factors):
+    rng = np.random.default_rng(7)
+    box = OrientedBox.from_yaw([0.3, -0.1, 2.0], [0.8, 0.5, 0.3], 0.7, up="z")
+    # the surface of a smaller box inside it; the reference is the voxeliser's grid of the same
+    # points in the scaled box
+    local = rng.uniform(-0.4, 0.4, size=(80_000, 3))
+    face = rng.integers(0, 3, len(local))
+    local[np.arange(len(local)), face] = np.where(rng.random(len(local)) < 0.5, -0.4, 0.4)
+    world = box.box_to_world(local * box.extents)
+    spec = GridSpec()
+    scaled = OrientedBox(box.center, box.extents * np.asarray(factors), box.rotation)
+    reference = voxelize_crop(world, scaled, spec)
+    plain = voxelize_crop(world, box, spec)
+    resized = resize_grid(plain.occupancy, factors)
+
+    def near(a, b):  # the share of each surface within one voxel of the other
+        return packed_overlap(pack_grids(a[None]), pack_grids(b[None]), "tolerant")[0, 0]
+
+    # nearest-voxel resampling moves a face by at most a voxel
+    assert near(resized, reference.occupancy) > 0.98
+    if min(factors) < 0.9:  # the box changed by several voxels: the grid had to follow it
+        assert near(plain.occupancy, reference.occupancy) < 0.8
+    np.testing.assert_allclose(resize_scale(plain.scale, factors), reference.scale, rtol=1e-6)
+    np.testing.assert_array_equal(resize_grid(plain.occupancy, (1.0, 1.0, 1.0)), plain.occupancy)
+
+
+def test_dilation_and_the_tolerant_overlap_against_scipy():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(4)
+    solids = np.zeros((3, 32, 32, 32), bool)
+    solids[:, 8:24, 6:26, 10:22] = True
+    shells = surface_shell(solids)
+    ref = np.stack([ndimage.binary_dilation(g, ndimage.generate_binary_structure(3, 1)) for g in shells])
+    got = np.unpackbits(dilate_packed(pack_grids(shells)), axis=1).reshape(ref.shape).astype(bool)
+    np.testing.assert_array_equal(got, ref)
+    noise = rng.random((2, 32, 32, 32)) < 0.03
+    ref = np.stack([ndimage.binary_dilation(g, ndimage.generate_binary_structure(3, 1)) for g in noise])
+    got = np.unpackbits(dilate_packed(pack_grids(noise)), axis=1).reshape(ref.shape).astype(bool)
+    np.testing.assert_array_equal(got, ref)
+    # a shell one voxel off: IoU collapses, the tolerant overlap stays high; itself scores 1
+    shifted = np.roll(shells[:1], 1, axis=1)
+    a, b = pack_grids(shells[:1]), pack_grids(shifted)
+    assert packed_overlap(a, a, "tolerant")[0, 0] == pytest.approx(1.0)
+    assert packed_overlap(a, b, "iou")[0, 0] < 0.6 < 0.9 < packed_overlap(a, b, "tolerant")[0, 0]

@@ -197,6 +197,8 @@ def test_scan2cad_and_world_axis_boxes_equal_the_extents_form(client, cad_db, db
     [
         ({"heading_search": 3}, None, "heading_search"),
         ({"heading_search": "4"}, None, "heading_search"),
+        ({"box_search": 2}, None, "box_search"),
+        ({"box_search": True}, None, "box_search"),
         ({"rerank": -1}, None, "rerank"),
         ({"rerank": 100000}, None, "rerank"),
         ({"min_score": 1.5}, None, "min_score"),
@@ -290,3 +292,34 @@ def test_confidence_goes_through_the_checkpoints_calibration(make_client, checkp
     (damaged / "calibration.json").write_text("{not json")
     client = make_client(checkpoint=damaged)  # still serves; confidence = the raw geometry
     assert _post(client, [own], top_k=1)["results"][0]["confidence"] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_box_search_tightens_a_loose_box_and_places_the_cad_in_the_tighter_box(client, cad_db, db_ids, helpers):
+    cad = db_ids[9]
+    vox = helpers.cad_voxels(cad_db, cad)
+    tight = OrientedBox.from_yaw([0.4, -1.2, 0.8], vox.extents, 0.9, up="z")
+    points = helpers.voxel_center_points(vox.occupancy, tight.extents, tight.rotation, tight.center)
+    # a box fitted to points comes out looser: here 1 / 0.94 along X
+    loose = OrientedBox(tight.center, tight.extents * [1 / 0.94, 1.0, 1.0], tight.rotation)
+    obj = {"points": points.tolist(), "box": _box_json(loose)}
+
+    def own(**options):
+        matches = _post(client, [obj], top_k=20, **options)["results"][0]["matches"]
+        return next(m for m in matches if m["cad_id"] == cad)
+
+    given, searched = own(box_search=1), own(box_search=4)
+    assert given["box_scale"] == [1.0, 1.0, 1.0]
+    assert searched["geometry"] > given["geometry"] + 0.05
+    turned = loose.turned(searched["heading_turns"])
+    # in the turned box's own axes, the 6% is along whichever of its X / Z is the loose one
+    expected = [0.94, 1.0, 1.0] if searched["heading_turns"] % 2 == 0 else [1.0, 1.0, 0.94]
+    assert searched["box_scale"] == expected
+    # the transform is the CAD's unit-box placement (the same for every box) in the tighter box
+    unit = np.linalg.inv(loose.turned(given["heading_turns"]).matrix()) @ np.asarray(given["transform"])
+    tighter = OrientedBox(turned.center, turned.extents * np.asarray(expected), turned.rotation)
+    np.testing.assert_allclose(searched["transform"], tighter.matrix() @ unit, atol=1e-9)
+    # the tighter box is the object's own box again
+    np.testing.assert_allclose(sorted(tighter.extents), sorted(tight.extents), rtol=1e-9)
+    # without re-ranking there is nothing to search: the box as given
+    learned = _post(client, [obj], top_k=5, rerank=0, box_search=4)["results"][0]["matches"]
+    assert all(m["box_scale"] == [1.0, 1.0, 1.0] for m in learned)
