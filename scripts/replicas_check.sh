@@ -85,6 +85,13 @@ export CADRET_PROXY_PUBLISH="127.0.0.1:$PORT" CADRET_ADMIN_TOKEN="$token" CADRET
 cleanup() {
     if [[ $KEEP == 1 ]]; then log "KEEP=1: project $project left running"; return; fi
     "${dc[@]}" down -v -t 30 >/dev/null 2>&1 || true
+    # `down` removes only the replicas the compose file counts (1): the scaled ones, the
+    # project's network and volume go here
+    local left
+    left="$(podman ps -aq --filter "label=io.podman.compose.project=$project")"
+    if [[ -n $left ]]; then podman rm -f -t 30 $left >/dev/null 2>&1 || true; fi
+    podman volume rm -f "${project}_cadret-data" >/dev/null 2>&1 || true
+    podman network rm -f "${project}_default" >/dev/null 2>&1 || true
     rm -rf "$work"
 }
 trap cleanup EXIT
