@@ -32,6 +32,7 @@ from bench.serving import free_port, stop_server, wait_ready  # noqa: E402
 DEFAULTS = {}
 LEARNED_ONLY = {"heading_search": 1, "rerank": 0}
 BOX_SEARCH_4 = {"box_search": 4}
+RERANK_400 = {"rerank": 400}  # a larger pool (docs/EXPERIMENTS.md)
 
 
 def bodies(db: Path) -> dict[str, dict]:
@@ -99,7 +100,7 @@ def main() -> int:
             for name, body in bodies(db).items():
                 payloads = {label: json.dumps({**body, **opts}).encode()
                             for label, opts in (("defaults", DEFAULTS), ("heading 1, rerank 0", LEARNED_ONLY),
-                                                ("box_search 4", BOX_SEARCH_4))}
+                                                ("box_search 4", BOX_SEARCH_4), ("rerank 400", RERANK_400))}
                 times = {label: [] for label in payloads}
                 n = args.requests if "voxel" in name else max(20, args.requests // 4)
                 for i in range(n + 5):
@@ -119,7 +120,7 @@ def main() -> int:
         stop_server(proc)
     from index.rerank import RERANK
 
-    for n, boxes in [(n, 1) for n in sorted({100, RERANK})] + [(RERANK, 4)]:
+    for n, boxes in [(n, 1) for n in sorted({100, RERANK, 400})] + [(RERANK, 4)]:
         p50, p99 = rerank_step(args.cache, n, box_search=boxes)
         print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}): p50 {p50:.2f} ms, p99 {p99:.2f} ms")
     return 0

@@ -98,7 +98,7 @@ def scene_queries(realdata: Path, resolution: int = 32) -> tuple[list[RealQuery]
 
 def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
-              heading_by: str = "score", box_search: int = 1) -> dict:
+              heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -130,7 +130,8 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
     top5 = [r.rows[:5] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, 5,
-                                               heading_by=heading_by, box_search=box_search)]
+                                               heading_by=heading_by, box_search=box_search,
+                                               cosine_weight=cosine_weight)]
     rows = []
     for i, q in enumerate(queries):
         rows.append({
@@ -144,6 +145,7 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     report = {
         **facts, "checkpoint": str(checkpoint), "cads": str(cads_dir), "database_cads": len(ids),
         "heading_search": headings, "rerank": rerank, "heading_by": heading_by, "box_search": box_search,
+        "cosine_weight": cosine_weight,
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -197,7 +199,7 @@ def run_cli(args) -> int:
     realdata = args.realdata or default_realdata()
     report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures,
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
-                       box_search=args.box_search)
+                       box_search=args.box_search, cosine_weight=args.cosine_weight)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:
