@@ -62,7 +62,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -176,6 +176,8 @@ def main() -> int:
                   dict(served, boxes=[(s, 1, s) for s in (0.88, 0.94, 1.0)])],
         "n": [dict(served, rerank=n, blend=b) for n in (200, 400, 800) for b in (0.1, 0.0)],
         "n400": [served, dict(served, rerank=400, blend=0.0), dict(served, rerank=400, blend=0.0, boxes=BOX_SEARCH[4])],
+        "boxes2": [served, dict(served, boxes=BOX_SEARCH[4]),
+                   dict(served, boxes=[(sx, 1, sz) for sx in (0.94, 1.0, 1.06) for sz in (0.94, 1.0, 1.06)])],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),
                      dict(served, overlap="tolerant", blend=0.25)],
