@@ -259,7 +259,7 @@ def rerank(args) -> list[dict]:
     import numpy as np
 
     from index.rerank import RERANK, Ranking, rank_candidates
-    from index.store import IndexStore
+    from index.store import IndexStore, _mapping
 
     stored = IndexStore(args.work / "cache" / "index").load()
     index = stored.index
@@ -275,12 +275,10 @@ def rerank(args) -> list[dict]:
 
         def copy_of(rows: np.ndarray) -> np.ndarray:
             return rows
-    base = target.grids
-    while base is not None and not isinstance(getattr(base, "_mmap", None), mmap.mmap):
-        base = base.base
+    mapping, _ = _mapping(target.grids)
 
     def evict() -> None:
-        base._mmap.madvise(mmap.MADV_DONTNEED)
+        mapping.madvise(mmap.MADV_DONTNEED)
         fd = os.open(grids_file, os.O_RDONLY)
         try:
             os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)

@@ -72,7 +72,7 @@ class QueryGrid:
         """(4, 4) the unit box onto ``box`` (``OrientedBox.matrix()``)."""
         return self.box.matrix()
 
-    def resized(self, factors) -> OrientedBox:
+    def resized_box(self, factors) -> OrientedBox:
         """Returns the query's box with its extents scaled by ``factors`` (x, y, z) about its centre."""
         return OrientedBox(self.box.center, self.box.extents * np.asarray(factors, np.float64), self.box.rotation)
 
@@ -374,7 +374,7 @@ def search_filters(body: RetrieveRequest, index, version: str) -> tuple[np.ndarr
 
 
 def ranked_matches(index, headings: list[QueryGrid], turns: tuple[int, ...], ranked: Ranked,
-                   min_score: float, box_scales=((1.0, 1.0, 1.0),)) -> list[dict]:
+                   min_score: float, box_scales=BOX_SEARCH[1]) -> list[dict]:
     """Returns an object's matches {cad_id, synset, category, score, similarity, geometry,
     heading_turns, box_scale, rank, transform}, those scoring under ``min_score`` dropped; each
     transform places the CAD in the box turned and scaled (``box_scales``) as it matched."""
@@ -389,7 +389,7 @@ def ranked_matches(index, headings: list[QueryGrid], turns: tuple[int, ...], ran
             continue
         rec = records[row]
         if (h, b) not in matrices:
-            matrices[h, b] = headings[h].box_matrix if b == 0 else headings[h].resized(box_scales[b]).matrix()
+            matrices[h, b] = headings[h].box_matrix if b == 0 else headings[h].resized_box(box_scales[b]).matrix()
         out.append({"cad_id": rec.cad_id, "synset": rec.synset, "category": rec.category,
                     "score": score, "similarity": sim, "geometry": geo, "heading_turns": turns[h],
                     "box_scale": [float(v) for v in box_scales[b]], "rank": len(out) + 1,
