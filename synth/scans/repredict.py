@@ -11,6 +11,9 @@ ground-truth-box one (`repredict_scans`):
   meshes (`scans/<scene>/<scene>_vh_clean_2.ply`) in boxes perturbed by
   `synth.scans.detector.perturb_box`, one deterministic generator per object key, with the
   simulator's own crop function (`synth.scans.crops.object_crop`);
+- or, with ``boxes="fitted"``, in the minimal-area box of each object's instance points (the
+  scene's segments and aggregation, as a real ScanNet scene is read), the box a user fits to a
+  point query;
 - object keys and their order are those of the source file, so `evaluation.json` applies
   unchanged; the crop files are read and written with `readers.crops`.
 
