@@ -65,13 +65,10 @@ fi
 name="cadret-check-$$"
 volume="cadret-check-$$"
 work="$(mktemp -d /tmp/cadret-check.XXXXXX)"
-declare -a timings=()
+CHECK_NAME=container_check
+# shellcheck source=scripts/check_lib.sh
+source "$repo/scripts/check_lib.sh"
 
-log() { printf '[container_check %s] %s\n' "$(date +%H:%M:%S)" "$*"; }
-fail() { log "FAILED: $*"; exit 1; }
-now() { date +%s.%N; }
-since() { python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$(now)"; }
-record() { timings+=("$(printf '%-34s %8s s' "$1" "$2")"); log "$1: $2 s"; }
 
 # runc + cgroupfs + no default ulimits: what works on these machines (no systemd, and the
 # container may not raise limits above the host's)

@@ -45,13 +45,11 @@ SKIP_BUILD="${SKIP_BUILD:-0}"
 FOLLOW_S=2
 project="cadret-replicas-$$"
 work="$(mktemp -d /tmp/cadret-replicas.XXXXXX)"
-declare -a timings=()
+CHECK_NAME=replicas_check
+# shellcheck source=scripts/check_lib.sh
+source "$repo/scripts/check_lib.sh"
+on_fail() { proxy_log | tail -20; }
 
-log() { printf '[replicas_check %s] %s\n' "$(date +%H:%M:%S)" "$*"; }
-fail() { log "FAILED: $*"; proxy_log | tail -20; exit 1; }
-now() { date +%s.%N; }
-since() { python3 -c "import sys; print(f'{float(sys.argv[2]) - float(sys.argv[1]):.1f}')" "$1" "$(now)"; }
-record() { timings+=("$(printf '%-44s %8s s' "$1" "$2")"); log "$1: $2 s"; }
 
 # runc + cgroupfs + no default ulimits, as scripts/container_check.sh: what works without systemd
 cat > "$work/containers.conf" <<'CONF'
