@@ -49,9 +49,8 @@ given, and 6% tighter along X, Z and both, since boxes fitted to scanned points 
 than the object (docs/EXPERIMENTS.md, "box search")."""
 
 BOX_SCALES = BOX_SEARCH[1]
-"""The box factors re-ranking tries by default: the box as given. Searching 4 lifts Top1 1.30x on
-simulated fitted boxes, with true boxes equal, but lost 1 of 20 on the real scene
-(docs/EXPERIMENTS.md), so it is the request's choice."""
+"""The box factors re-ranking tries by default: the box as given. Box search helps on simulated
+fitted boxes but not on the real scene (docs/EXPERIMENTS.md), so it is the request's choice."""
 
 PREFETCH = True
 """Advise the kernel of the candidates' mapped grid pages before gathering them
