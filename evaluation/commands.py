@@ -68,7 +68,14 @@ def register(subparsers) -> None:
         "evaluate-real",
         help="retrieve for the real ScanNet scene's instances; category agreement + pictures",
     )
-    r.add_argument("--checkpoint", type=Path, required=True)
+    who = r.add_mutually_exclusive_group(required=True)
+    who.add_argument("--checkpoint", type=Path, help="the learned method (served pipeline)")
+    who.add_argument("--teacher", choices=("combined", "geometric", "perceptual"),
+                     help="rank by the brute-force proxy of this source instead (the student's teacher)")
+    r.add_argument("--proxy-cache", type=Path, default=None,
+                   help="with --teacher: cache folder of the CADs' perceptual features")
+    r.add_argument("--crop", choices=("box", "instance"), default="box",
+                   help="box: every surface in the instance box (default); instance: the instance's own faces")
     r.add_argument("--cads", type=Path, required=True, help="default CAD database folder")
     r.add_argument("--realdata", type=Path, default=None,
                    help="shared real-data folder (default: ../shared/realdata from the repository)")

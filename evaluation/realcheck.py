@@ -71,8 +71,23 @@ class RealQuery:
     points: int
 
 
-def scene_queries(realdata: Path, resolution: int = 32) -> tuple[list[RealQuery], dict]:
-    """Returns the prepared instances of scene0000_00 and facts about the scene."""
+CROPS = ("box", "instance")
+
+
+def instance_mesh(vertices: np.ndarray, faces: np.ndarray, vertex_indices: np.ndarray) -> SimpleNamespace:
+    """Returns the part of the mesh whose faces have all three vertices in the instance."""
+    inside = np.zeros(len(vertices), dtype=bool)
+    inside[vertex_indices] = True
+    return SimpleNamespace(vertices=vertices, faces=faces[inside[faces].all(axis=1)])
+
+
+def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tuple[list[RealQuery], dict]:
+    """Returns the prepared instances of scene0000_00 and facts about the scene.
+
+    ``crop`` "box": every surface in the instance's box, neighbours included (what a box cut out
+    of a scan holds); "instance": only the instance's own faces (a segmented object)."""
+    if crop not in CROPS:
+        raise ValueError(f"`crop` must be one of {CROPS}, got {crop!r}")
     from geometry import GridSpec, crop_mesh_points, voxelize_points
     from geometry.crop import CROP_SAMPLE_DENSITY
     from readers.scannet import read_label_map, read_scene
@@ -86,24 +101,58 @@ def scene_queries(realdata: Path, resolution: int = 32) -> tuple[list[RealQuery]
     out = []
     for inst in scene.instances:
         label, box = inst.label, inst.box
-        pts = crop_mesh_points(mesh, box, spec, density=CROP_SAMPLE_DENSITY, seed=0)
+        source = mesh if crop == "box" else instance_mesh(mesh.vertices, mesh.faces, inst.vertex_indices)
+        pts = crop_mesh_points(source, box, spec, density=CROP_SAMPLE_DENSITY, seed=0)
         grid = voxelize_points(pts, box.extents, spec)
         out.append(RealQuery(
             object_id=inst.object_id, label=label,
             synset=map_label(label, labels), occupancy=np.asarray(grid.occupancy, dtype=bool),
             scale=np.asarray(grid.scale, dtype=np.float32), points=len(pts),
         ))
-    return out, {"scene": SCENE, "axis_alignment": align.tolist(), "instances": len(out)}
+    return out, {"scene": SCENE, "axis_alignment": align.tolist(), "instances": len(out), "crop": crop}
 
 
-def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
+def teacher_top5(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headings: int, source: str,
+                 proxy_cache: Path | None = None) -> list[np.ndarray]:
+    """Returns each query's 5 best CAD rows (over ``databases`` in order) by the brute-force proxy,
+    the student's teacher: its best score over ``headings`` quarter turns. A real crop has no
+    observed-space mask, so all of its grid counts as observed (F_geo then also penalises CAD
+    surface where the scan saw nothing)."""
+    from evaluation.baselines.proxy_retrieval import query_components
+    from geometry.overlap import turn_grid, turn_scale
+    from index.rerank import HEADING_TURNS
+    from model.proxy import ProxyConfig, ProxyObjects
+    from model.proxy.similarity import ProxyCache, combine, compute_features
+
+    config = ProxyConfig()
+    descs = []
+    for d in databases:  # each database's features cached apart: the default one is shared with training
+        cads = ProxyObjects(d.occupancy, d.scale)
+        feats = ProxyCache(proxy_cache).features(cads, config, "cads") if proxy_cache else compute_features(cads, config)
+        descs.append(feats.desc.astype(np.float32))
+    cad_desc = np.concatenate(descs)
+    occ = np.concatenate([d.occupancy for d in databases])
+    scale = np.concatenate([d.scale for d in databases])
+    best = np.full((len(q_occ), len(occ)), -np.inf, dtype=np.float32)
+    for k in HEADING_TURNS[headings]:
+        grids = np.stack([turn_grid(g, k) for g in q_occ])
+        scales = np.stack([turn_scale(s, k) for s in q_scale]).astype(np.float32)
+        geo, percep, _, _ = query_components(grids, np.ones_like(grids), scales, occ, scale, cad_desc, config)
+        best = np.maximum(best, combine({"geometric": geo, "perceptual": percep}, config, source))
+    return [row for row in np.argsort(-best, axis=1, kind="stable")[:, :5]]
+
+
+def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
-              heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None) -> dict:
+              heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
+              crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
     quarter turns of each instance box, ``rerank`` candidates re-ranked (default: the service's;
-    ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each."""
+    ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each.
+    With ``teacher`` (a proxy source) the brute-force proxy ranks instead (``teacher_top5``), and
+    no checkpoint is read. ``crop`` is ``scene_queries``'."""
     from evaluation.baselines.rerank import database_index, ranked_rows
     from index.rerank import RERANK
     from model.checkpoint import load_checkpoint
@@ -113,8 +162,10 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     rerank = RERANK if rerank is None else rerank
     if not (realdata / "scannet" / SCENE).is_dir():
         raise ValueError(f"real data missing: {realdata / 'scannet' / SCENE}")
-    loaded = load_checkpoint(checkpoint)
-    res = loaded.encoder.config.resolution
+    if (checkpoint is None) == (teacher is None):
+        raise ValueError("give exactly one of `checkpoint` and `teacher`")
+    loaded = load_checkpoint(checkpoint) if checkpoint is not None else None
+    res = loaded.encoder.config.resolution if loaded is not None else 32
     voxels = voxel_cache
     main = load_cad_database(cads_dir, voxels, resolution=res)
     real = load_cad_database(realdata / "shapenet-v2", voxels, resolution=res)
@@ -122,16 +173,19 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     cats = np.concatenate([main.categories, real.categories])
     occ = np.concatenate([main.occupancy, real.occupancy])
     scale = np.concatenate([main.scale, real.scale])
-    queries, facts = scene_queries(realdata, res)
+    queries, facts = scene_queries(realdata, res, crop)
     known = set(cats.tolist())
     scored = [q for q in queries if q.synset in known and q.points > 0]
-    cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
-    index = database_index(ids, cats, occ, scale, cad_emb)
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
-    top5 = [r.rows[:5] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, 5,
-                                               heading_by=heading_by, box_search=box_search,
-                                               cosine_weight=cosine_weight)]
+    if teacher is not None:
+        top5 = teacher_top5(q_occ, q_scale, [main, real], headings, teacher, proxy_cache)
+    else:
+        cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
+        index = database_index(ids, cats, occ, scale, cad_emb)
+        top5 = [r.rows[:5] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, 5,
+                                                   heading_by=heading_by, box_search=box_search,
+                                                   cosine_weight=cosine_weight)]
     rows = []
     for i, q in enumerate(queries):
         rows.append({
@@ -143,9 +197,10 @@ def run_check(checkpoint: Path, cads_dir: Path, realdata: Path, voxel_cache: Pat
     hits5 = [r["synset"] in r["top5_synsets"] for r in rows if r["scored"]]
     real_hits = sum(any(t.startswith("real:") for t in r["top5"]) for r in rows)
     report = {
-        **facts, "checkpoint": str(checkpoint), "cads": str(cads_dir), "database_cads": len(ids),
-        "heading_search": headings, "rerank": rerank, "heading_by": heading_by, "box_search": box_search,
-        "cosine_weight": cosine_weight,
+        **facts, "checkpoint": None if checkpoint is None else str(checkpoint), "teacher": teacher,
+        "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
+        **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
+                               "cosine_weight": cosine_weight}),
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -199,7 +254,8 @@ def run_cli(args) -> int:
     realdata = args.realdata or default_realdata()
     report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures,
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
-                       box_search=args.box_search, cosine_weight=args.cosine_weight)
+                       box_search=args.box_search, cosine_weight=args.cosine_weight,
+                       crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -65,6 +65,9 @@ def register(subparsers) -> None:
     t.add_argument("--bank-every", type=int, default=0,
                    help="whole-database targets through a memory bank of CAD embeddings refreshed every N steps (0: in-batch, the paper)")
     t.add_argument("--bank-samples", type=int, default=100, help="perturbed top-k samples over the bank")
+    t.add_argument("--mine", type=int, default=0,
+                   help="each scan also brings the student's own current top-N CADs into the batch (0: off)")
+    t.add_argument("--mine-every", type=int, default=20, help="steps between re-embeddings of the CADs for --mine")
     t.add_argument("--schedule", choices=("constant", "cosine"), default="constant",
                    help="learning rate: constant (the paper) or a cosine decay to 0 over the run")
     t.add_argument("--warmup", type=int, default=0, help="steps of linear learning-rate warm-up")
@@ -166,7 +169,8 @@ def run_train(args) -> int:
         lr=args.lr, epochs=args.epochs, max_shift=args.max_shift, seed=args.seed,
         device=args.device, val_every=args.val_every, objective=args.objective, threads=args.threads,
         neighbours=args.neighbours, max_steps=args.max_steps, thin=args.thin,
-        bank_every=args.bank_every, bank_samples=args.bank_samples, schedule=args.schedule,
+        bank_every=args.bank_every, bank_samples=args.bank_samples, mine=args.mine,
+        mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
         target_temperature=args.target_temperature,
     )

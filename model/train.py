@@ -64,6 +64,10 @@ class TrainConfig:
         partial: probability per training scan of losing its back or its bottom, as against a
             wall or on the floor (``random_partial``); 0: off.
         temperature, target_temperature: the listwise objective's (``ListwiseObjective``).
+        mine: m' > 0: each scan also brings the student's own current top-m' CADs into the batch
+            (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
+            every ``mine_every`` steps), so the list holds the confusions the student makes and
+            the proxy's target on them pushes them down; 0: off.
     """
 
     batch_size: int = 64
@@ -89,11 +93,13 @@ class TrainConfig:
     partial: float = 0.0
     temperature: float = 0.05
     target_temperature: float = 0.02
+    mine: int = 0
+    mine_every: int = 20
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
                           ("max_shift", 0), ("val_every", 1), ("bank_every", 0), ("bank_samples", 2),
-                          ("warmup", 0)):
+                          ("warmup", 0), ("mine", 0), ("mine_every", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"TrainConfig.{name} must be an int >= {low}, got {value!r}")
@@ -234,11 +240,14 @@ def _check_training_scans(scans: object) -> TrainingScans:
 
 def _batch(scans: TrainingScans, database: CadDatabase, similarity: np.ndarray, positives: np.ndarray,
            rows: np.ndarray, device: torch.device, gen: torch.Generator, dedupe: bool = False,
-           ) -> tuple[torch.Tensor, torch.Tensor, Batch]:
+           mined: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor, Batch]:
     """Returns one batch of scans ``rows``: (B + M, R, R, R) float grids and (B + M, 3) scales
     (the scans, then the M CADs they bring: ``positives`` (N,) their proxy top-1, or (N, m)
-    their top-m, deduplicated in order) and the ``Batch`` with the (B, M) in-batch P."""
+    their top-m, then ``mined`` (B, m') if given, deduplicated in order) and the ``Batch`` with
+    the (B, M) in-batch P."""
     cads = positives[rows]  # (B,) or (B, m)
+    if mined is not None:
+        cads = np.concatenate([cads.reshape(len(rows), -1), mined], axis=1)
     if cads.ndim == 2 or dedupe:
         flat = cads.reshape(-1)
         _, first = np.unique(flat, return_index=True)
@@ -279,6 +288,15 @@ def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: O
     loss.backward()
     optimizer.step()
     return float(loss.item())
+
+
+def mined_rows(encoder: Encoder, scans: TrainingScans, rows: np.ndarray, cad_bank: torch.Tensor, m: int,
+               device: torch.device) -> np.ndarray:
+    """Returns (B, m) the database rows of the m CADs the student now ranks first for each scan
+    ``rows`` (eval-mode embeddings, no gradient, best first), against ``cad_bank`` (C, E)."""
+    emb = torch.from_numpy(embed_numpy(encoder, scans.occupancy[rows], scans.scale[rows], 128, device))
+    scores = emb.to(cad_bank.device) @ cad_bank.T  # (B, C)
+    return torch.topk(scores, m, dim=1).indices.cpu().numpy()
 
 
 def _positives(similarity: np.ndarray, neighbours: int) -> np.ndarray:
@@ -355,8 +373,10 @@ def train(
         raise ValueError(f"proxy matrix has shape {similarity.shape}, expected {(len(scans), len(database))}")
     if len(scans) < config.batch_size:
         raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
-    if config.neighbours > 0 and not getattr(objective, "reads_neighbours", False):
-        raise ValueError("`neighbours` needs the top-k, listwise or embedding MSE objective")
+    if (config.neighbours > 0 or config.mine > 0) and not getattr(objective, "reads_neighbours", False):
+        raise ValueError("`neighbours` and `mine` need the top-k, listwise or embedding MSE objective")
+    if config.mine > len(database):
+        raise ValueError(f"`mine` ({config.mine}) exceeds the {len(database)} database CADs")
     if resume is not None:
         _check_resume(config, resume)
     if config.threads is not None:
@@ -385,6 +405,7 @@ def train(
     if config.max_steps is not None:
         total = min(total, config.max_steps)
     step, start_epoch, start_batch, resume_order, bank, seconds_before = 0, 1, 0, None, None, 0.0
+    cad_bank = None  # every CAD's embedding, for mining
     if resume is not None:
         encoder.load_state_dict(resume["encoder"])
         optimizer.load_state_dict(resume["optimizer"])
@@ -394,6 +415,7 @@ def train(
         step, start_epoch, start_batch = resume["step"], resume["epoch"], resume["next_batch"]
         resume_order = resume["order"]
         bank = None if resume["bank"] is None else resume["bank"].to(device)
+        cad_bank = None if resume.get("cad_bank") is None else resume["cad_bank"].to(device)
         history = {k: list(v) for k, v in resume["history"].items()}
         record.update({k: v for k, v in resume["record"].items() if k in ("baselines", "val_queries")})
         seconds_before = resume["train_seconds"]
@@ -413,6 +435,7 @@ def train(
                 "encoder": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()},
                 "optimizer": optimizer.state_dict(),
                 "bank": None if bank is None else bank.detach().cpu().clone(),
+                "cad_bank": None if cad_bank is None else cad_bank.detach().cpu().clone(),
                 "history": {k: list(v) for k, v in history.items()},
                 "record": {k: record[k] for k in ("baselines", "val_queries") if k in record},
                 "train_seconds": seconds_before + time.perf_counter() - start_time}
@@ -432,8 +455,14 @@ def train(
                 bank = torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128,
                                                     device)).to(device)
             rows = order[b * config.batch_size : (b + 1) * config.batch_size]  # (B,)
+            mined = None
+            if config.mine:
+                if cad_bank is None or step % config.mine_every == 0:
+                    cad_bank = torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128,
+                                                            device)).to(device)
+                mined = mined_rows(encoder, scans, rows, cad_bank, config.mine, device)
             grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
-                                         dedupe=bool(config.bank_every))
+                                         dedupe=bool(config.bank_every), mined=mined)
             n_scans = batch.proxy.shape[0]
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])

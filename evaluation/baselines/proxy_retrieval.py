@@ -18,15 +18,28 @@ VARIANTS = ("geometric", "perceptual", "combined")
 _MEMO: dict[int, tuple] = {}  # one computation of both components per benchmark and run
 
 
+def query_components(occupancy, mask, scale, cad_occupancy, cad_scale, cad_desc, config):
+    """Returns F_geo (Q, C), F_percep (Q, C) of queries against CADs whose descriptors
+    ``cad_desc`` (C, V, D) float32 are precomputed, and the seconds each part took."""
+    from model.proxy import ProxyObjects, compute_features
+    from model.proxy.geometric import geometric_similarity
+    from model.proxy.perceptual import perceptual_similarity
+
+    t0 = time.perf_counter()
+    geo = geometric_similarity(occupancy, mask, scale, cad_occupancy, cad_scale, config.scale_tau)
+    t1 = time.perf_counter()
+    feats = compute_features(ProxyObjects(occupancy, scale, mask), config)
+    percep = perceptual_similarity(feats.desc.astype("float32"), feats.coverage, cad_desc)
+    return geo, percep, t1 - t0, time.perf_counter() - t1
+
+
 def _components(benchmark, context):
     """Returns (F_geo (Q, C), F_percep (Q, C), geo seconds, percep seconds, config)."""
     memo = _MEMO.get(id(benchmark))
     if memo is not None and memo[0] is benchmark:
         return memo[1]
     from evaluation.baselines.weak import proxy_cache
-    from model.proxy import ProxyConfig, ProxyObjects, compute_features
-    from model.proxy.geometric import geometric_similarity
-    from model.proxy.perceptual import perceptual_similarity
+    from model.proxy import ProxyConfig, ProxyObjects
 
     config = ProxyConfig()
     cads = ProxyObjects(benchmark.cad_occupancy, benchmark.cad_scale)
@@ -34,15 +47,9 @@ def _components(benchmark, context):
     cad_feats = proxy_cache(benchmark, context).features(cads, config, "cads")
     cad_desc = cad_feats.desc.astype("float32")
     q = benchmark.queries
-    t0 = time.perf_counter()
-    geo = geometric_similarity(
-        q.occupancy, q.mask, q.scale, benchmark.cad_occupancy, benchmark.cad_scale, config.scale_tau
-    )  # (Q, C)
-    t1 = time.perf_counter()
-    feats = compute_features(ProxyObjects(q.occupancy, q.scale, q.mask), config)
-    percep = perceptual_similarity(feats.desc.astype("float32"), feats.coverage, cad_desc)  # (Q, C)
-    t2 = time.perf_counter()
-    out = (geo, percep, t1 - t0, t2 - t1, config)
+    geo, percep, t_geo, t_percep = query_components(
+        q.occupancy, q.mask, q.scale, benchmark.cad_occupancy, benchmark.cad_scale, cad_desc, config)
+    out = (geo, percep, t_geo, t_percep, config)
     _MEMO.clear()
     _MEMO[id(benchmark)] = (benchmark, out)
     return out

@@ -52,3 +52,66 @@ def test_label_spelling_fallback(realdata):
     labels = read_label_map(_real_file(realdata, LABEL_MAP))
     assert map_label("trashcan", labels) == "02747177"  # scene0000_00 spells it without a space
     assert map_label("stool", labels) is None
+
+
+def test_instance_mesh_keeps_only_the_faces_wholly_of_the_instance():
+    from evaluation.realcheck import instance_mesh
+
+    vertices = np.arange(18, dtype=float).reshape(6, 3)
+    faces = np.array([[0, 1, 2], [2, 3, 4], [3, 4, 5], [0, 4, 5]])
+    part = instance_mesh(vertices, faces, np.array([2, 3, 4, 5]))
+    np.testing.assert_array_equal(part.faces, [[2, 3, 4], [3, 4, 5]])
+    assert part.vertices is vertices  # indices stay valid
+
+
+def _shapes() -> tuple[np.ndarray, np.ndarray]:
+    """Six grids of distinct, not turn-symmetric shapes, and their scale vectors."""
+    r = np.arange(32)
+    x, y, z = np.meshgrid(r, r, r, indexing="ij")
+    inner = (x >= 2) & (x < 30) & (y >= 2) & (y < 30) & (z >= 2) & (z < 30)
+    grids = [
+        inner & (x < 12),                                   # a slab at -X
+        inner & (z > 22),                                   # a slab at +Z
+        inner & (y < 8) | inner & (x < 6) & (z < 6),        # a plate with a post in one corner
+        inner & ((x - 8) ** 2 + (z - 20) ** 2 < 30),        # an off-centre column
+        inner & (y > 20) & (x > 16),                        # a high block at +X
+        inner & ((x + z) < 24),                             # a wedge
+    ]
+    scales = np.array([[1, 1, 1], [2, 1, 1], [1, 2, 1], [1, 1, 2], [2, 2, 1], [1, 2, 2]], dtype=np.float32)
+    return np.stack(grids), scales / np.linalg.norm(scales, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("source", ["geometric", "combined"])
+def test_teacher_finds_a_turned_cad_only_with_the_heading_search(source):
+    """A query that is CAD i turned by a quarter turn: the brute-force proxy over 4 headings
+    ranks CAD i first (its own grid is among the turns); with 1 heading the geometry does not."""
+    from types import SimpleNamespace
+
+    from evaluation.realcheck import teacher_top5
+    from geometry.overlap import turn_grid, turn_scale
+
+    occ, scale = _shapes()
+    db = [SimpleNamespace(occupancy=occ[:4], scale=scale[:4]), SimpleNamespace(occupancy=occ[4:], scale=scale[4:])]
+    q_occ = np.stack([turn_grid(g, 1) for g in occ])
+    q_scale = np.stack([turn_scale(s, 1) for s in scale])
+    top4 = teacher_top5(q_occ, q_scale, db, 4, source)
+    assert [int(t[0]) for t in top4] == list(range(6))
+    if source == "geometric":
+        top1 = teacher_top5(q_occ, q_scale, db, 1, source)
+        assert [int(t[0]) for t in top1] != list(range(6))
+
+
+def test_instance_crops_hold_a_part_of_the_box_crops_points(realdata):
+    """The instance's own faces are a subset of the surface in its box: never more points, and
+    fewer wherever a neighbour, the floor or a wall reaches into the box (most instances)."""
+    from evaluation.realcheck import scene_queries
+
+    _real_file(realdata, "SOURCES.md")
+    box, _ = scene_queries(realdata, 32, "box")
+    inst, facts = scene_queries(realdata, 32, "instance")
+    assert facts["crop"] == "instance" and len(box) == len(inst)
+    assert all(b.object_id == i.object_id and b.label == i.label for b, i in zip(box, inst, strict=True))
+    assert all(i.points <= b.points for b, i in zip(box, inst, strict=True))
+    assert sum(i.points < b.points for b, i in zip(box, inst, strict=True)) > len(box) // 2
+    with pytest.raises(ValueError, match="crop"):
+        scene_queries(realdata, 32, "segment")

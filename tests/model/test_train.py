@@ -293,7 +293,8 @@ def _weights(encoder) -> dict:
 
 
 @pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5},
-                                   {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2}])
+                                   {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2},
+                                   {"objective": "listwise", "neighbours": 2, "mine": 3, "mine_every": 3}])
 def test_resumed_training_continues_exactly(tiny, extra):
     """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
     steps (the stop falls inside the second epoch: the saved batch order is used)."""
@@ -310,6 +311,8 @@ def test_resumed_training_continues_exactly(tiny, extra):
     assert all(torch.equal(a[k], b[k]) for k in a)
     if extra.get("bank_every"):
         assert torch.equal(straight.state["bank"], resumed.state["bank"])
+    if extra.get("mine"):  # re-embedded at step 6: the resumed run refreshed it as the straight one
+        assert torch.equal(straight.state["cad_bank"], resumed.state["cad_bank"])
     with pytest.raises(ValueError, match="lr"):
         train(scans, db, proxy, dataclasses.replace(cfg, lr=1e-2), progress=False, resume=first.state)
 
@@ -480,3 +483,33 @@ def test_embedding_mse_trains_on_proxy_neighbour_batches_and_triplet_refuses_the
     assert len(result.history["loss"]) == 2 and all(np.isfinite(result.history["loss"]))
     with pytest.raises(ValueError, match="neighbours"):
         train(scans, db, proxy, dataclasses.replace(cfg, objective="triplet"), progress=False)
+
+
+def test_mined_rows_are_the_students_own_best_cads_and_join_the_batch(tiny):
+    """Mining returns, per scan, the CADs of highest cosine by a plain argsort of the eval-mode
+    embeddings, and the batch then holds the proxy neighbours and those, each CAD once."""
+    from model.train import _batch, _positives, mined_rows
+
+    _, db, scans, proxy = tiny
+    torch.manual_seed(3)
+    encoder = Encoder(EncoderConfig("fast"))
+    encoder.train()
+    rows = np.array([0, 2, 5])
+    bank = torch.from_numpy(embed_numpy(encoder, db.occupancy, db.scale, device="cpu"))
+    got = mined_rows(encoder, scans, rows, bank, 4, torch.device("cpu"))
+    assert encoder.training  # the mode is restored
+    emb = embed_numpy(encoder, scans.occupancy[rows], scans.scale[rows], device="cpu")
+    cos = emb @ bank.numpy().T
+    want = np.argsort(-cos, axis=1, kind="stable")[:, :4]
+    np.testing.assert_array_equal(np.sort(got, axis=1), np.sort(want, axis=1))
+    assert np.all(np.take_along_axis(cos, got, 1)[:, :-1] >= np.take_along_axis(cos, got, 1)[:, 1:])
+    positives = _positives(proxy["combined"], 2)
+    _, _, batch = _batch(scans, db, proxy["combined"], positives, rows, torch.device("cpu"),
+                         torch.Generator(), mined=got)
+    cads = batch.cad_rows.numpy()
+    assert len(set(cads.tolist())) == len(cads)
+    assert set(cads.tolist()) == set(positives[rows].ravel().tolist()) | set(got.ravel().tolist())
+    np.testing.assert_array_equal(batch.proxy.numpy(), proxy["combined"][rows][:, cads])
+    with pytest.raises(ValueError, match="mine"):
+        train(scans, db, proxy, TrainConfig(batch_size=4, k=2, device="cpu", mine=len(db) + 1,
+                                            objective="listwise"), progress=False)
