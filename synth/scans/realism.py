@@ -176,6 +176,16 @@ class RealismCrop:
     key: str
     occupancy: np.ndarray  # (R, R, R) bool, the crop exactly as the encoder would see it
     stats: dict = field(default_factory=dict)
+    instance_occupancy: np.ndarray | None = None  # the same box, the instance's own faces only
+
+
+def instance_crop(vertices, faces, vertex_labels, box: OrientedBox, spec: GridSpec, seed: int) -> np.ndarray:
+    """Returns the crop grid of ``box`` cut from the faces whose three vertices are the instance's
+    (``OWN``): the object as a segmented query sends it, without floor, walls or neighbours."""
+    from synth.scans.crops import object_crop
+
+    own = faces[(vertex_labels[faces] == OWN).all(axis=1)]
+    return np.asarray(object_crop(vertices, own, None, box, spec, seed=seed).occupancy, bool)
 
 
 def _crop(vertices, faces, vertex_labels, box: OrientedBox, spec: GridSpec, seed: int,
@@ -221,8 +231,10 @@ def real_crops(scene_dir: Path, label_tsv: Path, synsets: set[str],
             if label.lower() not in ("floor", "wall"):
                 skipped.append({"object_id": obj.object_id, "label": label, "synset": synset})
             continue
-        occ, row = _crop(verts, faces, np.where(inst == k, OWN, kind), obj.box, spec, seed=0)
-        crops.append(RealismCrop("real", "fitted", synset, f"{scene.scene_id}:{obj.object_id} {label}", occ, row))
+        vertex_labels = np.where(inst == k, OWN, kind)
+        occ, row = _crop(verts, faces, vertex_labels, obj.box, spec, seed=0)
+        crops.append(RealismCrop("real", "fitted", synset, f"{scene.scene_id}:{obj.object_id} {label}", occ, row,
+                                 instance_crop(verts, faces, vertex_labels, obj.box, spec, seed=0)))
     return crops, skipped
 
 
@@ -247,7 +259,8 @@ def simulated_crops(job, spec: GridSpec = DEFAULT_GRID) -> list[RealismCrop]:
             grid, row = _crop(verts, faces, lab, box, spec, seed, occupancy=occ)
             row["completeness_vs_clean"] = (completeness(gt_occ, obj.mesh_local, obj.box.extents, spec)
                                             if kind == "gt" else float("nan"))
-            out.append(RealismCrop("simulated", kind, obj.synset, f"{job.scene_id}:{rec['index']}", grid, row))
+            own = instance_crop(verts, faces, lab, box, spec, seed) if kind == "fitted" else None
+            out.append(RealismCrop("simulated", kind, obj.synset, f"{job.scene_id}:{rec['index']}", grid, row, own))
     return out
 
 
@@ -531,6 +544,10 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
     for kind, rows in by_kind.items():
         report["auc"][f"real_vs_simulated_{kind}"] = domain_auc(
             real_grids, np.stack([c.occupancy for c in rows]), k=k, repeats=repeats, seed=seed).to_dict()
+    # the gap that is left once neither side holds anything but the instance
+    report["auc"]["real_vs_simulated_fitted_instance_crops"] = domain_auc(
+        np.stack([c.instance_occupancy for c in real]),
+        np.stack([c.instance_occupancy for c in by_kind["fitted"]]), k=k, repeats=repeats, seed=seed).to_dict()
     # the classifier's floor at this sample size: two halves of the same simulated set
     fit = by_kind["fitted"]
     half = np.random.default_rng(np.random.SeedSequence([int(seed), 8])).permutation(len(fit))

@@ -18,6 +18,7 @@ from synth.scans.realism import (
     UNANNOTATED_L,
     WALL_L,
     crop_statistics,
+    instance_crop,
     point_density,
     surface_completeness,
 )
@@ -183,6 +184,7 @@ def test_cadret_synth_realism_end_to_end(realdata, protocol_cads, tmp_path, caps
     assert rc == 0
     text = capsys.readouterr().out
     assert "| clutter_share |" in text and "real_vs_simulated_fitted" in text
+    assert "real_vs_simulated_fitted_instance_crops" in text
     rep = json.loads(out.read_text())
     assert rep["real"]["count"] == 18 and rep["simulated_fitted"]["count"] == rep["simulated_gt"]["count"] > 0
     for name, auc in rep["auc"].items():
@@ -191,3 +193,21 @@ def test_cadret_synth_realism_end_to_end(realdata, protocol_cads, tmp_path, caps
         assert n["simulated"] <= 2 * n["real"], cat  # --per-real caps each category
     assert main(["synth", "realism", "--cads", str(protocol_cads), "--realdata", str(tmp_path / "none")]) == 2
     assert "no ScanNet scene" in capsys.readouterr().err
+
+
+def test_instance_crop_keeps_the_instances_faces_and_drops_a_neighbour():
+    """Two boxes' worth of triangles, one labelled as the instance: its crop is the part of the
+    whole crop that the instance's faces make, and the neighbour's faces leave no voxel."""
+    from synth.scans.crops import object_crop
+
+    lo = BOX.box_to_world(np.array([[-0.4, -0.4, -0.4], [0.4, -0.4, -0.4], [0.0, 0.4, 0.4]]) * BOX.extents)
+    hi = BOX.box_to_world(np.array([[-0.4, 0.3, 0.45], [0.4, 0.3, 0.45], [0.0, 0.45, 0.45]]) * BOX.extents)
+    vertices = np.vstack([lo, hi])
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    labels = np.array([OWN] * 3 + [OTHER_L] * 3)
+    own = instance_crop(vertices, faces, labels, BOX, DEFAULT_GRID, seed=0)
+    whole = np.asarray(object_crop(vertices, faces, None, BOX, DEFAULT_GRID, seed=0).occupancy, bool)
+    alone = np.asarray(object_crop(vertices, faces[:1], None, BOX, DEFAULT_GRID, seed=0).occupancy, bool)
+    np.testing.assert_array_equal(own, alone)
+    # the samples are drawn over the triangles given, so the voxels agree on all but the edges
+    assert own.sum() > 0 and whole.sum() > own.sum() and (own & whole).sum() >= 0.9 * own.sum()
