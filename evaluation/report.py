@@ -187,7 +187,7 @@ def side_by_side(seen: dict | None, unseen: dict | None, group: str = "main") ->
             if m["group"] == group or (group == "ablation" and name == "ours"):
                 label = m["label"] if group == "main" else f"{m['label']} ({m['proxy']})"
                 if group == "ablation" and name == "ours":
-                    label = "Ours (checkpoint): listwise on proxy-neighbour batches (combined)"
+                    label = "Ours (checkpoint): listwise on proxy-neighbour batches (combined, its record.json's weights)"
                 labels.setdefault(name, label)
     header = ["Method"] + [f"seen {HEADERS[c]}" for c in SEEN_COLUMNS] + [f"unseen {HEADERS[c]}" for c in UNSEEN_COLUMNS]
     rows = []
@@ -200,12 +200,34 @@ def side_by_side(seen: dict | None, unseen: dict | None, group: str = "main") ->
     return "\n".join(_table(header, rows)) + "\n"
 
 
+def precise_table(docs: list[dict]) -> str:
+    """Returns Top1 / Top5 / Cat of every method of every run, three decimals, one column per run."""
+    runs = [(f"{d['protocol']} {'GT' if d['boxes'] == 'gt' else d['boxes']}", d) for d in docs]
+    names: dict[str, str] = {}
+    for _, d in runs:
+        for name, m in d["methods"].items():
+            names.setdefault(name, m["label"])
+    rows = []
+    for name, label in names.items():
+        cells = []
+        for _, d in runs:
+            m = d["methods"].get(name)
+            cells.append("-" if m is None else " / ".join(f"{m['metrics'][c]:.3f}" for c in ("top1", "top5", "cat")))
+        rows.append([f"{label} (`{name}`)", *cells])
+    return "\n".join(_table(["method", *(r for r, _ in runs)], rows)) + "\n"
+
+
 def _cli(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Lay evaluation JSON runs side by side (seen | unseen).")
     parser.add_argument("runs", nargs="+", type=Path, help="JSON files written by `cadret evaluate`")
     parser.add_argument("--group", default="main", choices=("main", "ablation", "proxy"))
+    parser.add_argument("--precise", action="store_true",
+                        help="one table of Top1 / Top5 / Cat, three decimals, a column per run")
     args = parser.parse_args(argv)
     docs = [json.loads(p.read_text()) for p in args.runs]
+    if args.precise:
+        sys.stdout.write(precise_table(docs))
+        return 0
     for boxes in ("gt", "predicted"):
         seen = next((d for d in docs if d["protocol"] == "seen" and d["boxes"] == boxes), None)
         unseen = next((d for d in docs if d["protocol"] == "unseen" and d["boxes"] == boxes), None)
