@@ -22,6 +22,8 @@ Definitions (choices where the paper is silent are marked *):
 - ``rq`` (ranking quality): * for ground truth ``g_1..g_m`` (m <= 3), the share of the m
   ranked positions r with ``retrieved[q, r-1] == g_r`` (the r-th ground-truth CAD retrieved at
   exactly rank r); averaged over queries.
+- ``recall100``: some ground-truth CAD is among the first ``min(100, K)`` retrievals (issue #19:
+  the candidate set a re-ranker reads).
 - ``mrr``: * 1 / (rank of the first retrieval that is in the ground-truth set), 0 when no
   ground-truth CAD is in the list (pass the full ranking of the database for the exact value).
 
@@ -39,7 +41,7 @@ import numpy as np
 from model.ranking import rank_from_scores as rank_from_scores  # re-exported: part of this surface
 from model.ranking import ranked_hits
 
-METRIC_KEYS: tuple[str, ...] = ("top1", "top5", "cat", "iou1", "iou5", "rq", "mrr")
+METRIC_KEYS: tuple[str, ...] = ("top1", "top5", "cat", "iou1", "iou5", "rq", "mrr", "recall100")
 
 EMPTY = -1  # marks an empty slot in a ranked list
 
@@ -97,6 +99,16 @@ def top5(retrieved: np.ndarray, ground_truth: Sequence[Sequence[int]]) -> np.nda
     """
     retrieved = _check(retrieved, ground_truth)
     return ranked_hits(retrieved[:, :5], _gt_matrix(ground_truth)).any(axis=1).astype(np.float64)
+
+
+def recall_at(retrieved: np.ndarray, ground_truth: Sequence[Sequence[int]], k: int = 100) -> np.ndarray:
+    """Returns (Q,) float: 1 where a ground-truth CAD is among the first min(k, K) retrievals.
+
+    >>> recall_at(np.array([[9, 8, 7], [2, 0, 1]]), [[7], [5]], k=3)
+    array([1., 0.])
+    """
+    retrieved = _check(retrieved, ground_truth)
+    return ranked_hits(retrieved[:, :k], _gt_matrix(ground_truth)).any(axis=1).astype(np.float64)
 
 
 def category_accuracy(
@@ -239,6 +251,7 @@ def per_query_metrics(
         "iou5": iou_at(retrieved, ground_truth, iou, k=5),
         "rq": ranking_quality(retrieved, ground_truth),
         "mrr": reciprocal_rank(retrieved, ground_truth),
+        "recall100": recall_at(retrieved, ground_truth, 100),
     }
 
 

@@ -26,7 +26,7 @@ from evaluation.metrics import METRIC_KEYS
 
 SEEN_COLUMNS = ("top1", "cat", "iou1", "iou5", "rq")
 UNSEEN_COLUMNS = ("top1", "top5", "cat", "iou1", "iou5", "mrr")
-HEADERS = {"top1": "Top1", "top5": "Top5", "cat": "Cat", "iou1": "IoU1", "iou5": "IoU5", "rq": "RQ", "mrr": "MRR"}
+HEADERS = {"top1": "Top1", "top5": "Top5", "cat": "Cat", "iou1": "IoU1", "iou5": "IoU5", "rq": "RQ", "mrr": "MRR", "recall100": "R@100"}
 LEARNED_PREFERENCE = ("ours", "topk5", "supervised_triplet", "cnn_class")
 
 

@@ -120,6 +120,7 @@ def test_against_naive_random(seed, num_cads):
         assert got["iou5"][i] == pytest.approx(naive_iou_k(ref, gts[i], occ.tolist(), 5))
         assert got["rq"][i] == pytest.approx(naive_rq(ref, gts[i]))
         assert got["mrr"][i] == pytest.approx(naive_rr(ref, gts[i]))
+        assert got["recall100"][i] == naive_top(ref, gts[i], 100)
     # invariants: recall never falls as k grows, MRR bounded by top-1 and top-5 rules
     assert (got["top5"] >= got["top1"]).all()
     assert (got["mrr"] >= got["top1"]).all()
@@ -150,3 +151,10 @@ def test_summary_per_class_and_class_average():
 def test_bad_input(retrieved, gt, field):
     with pytest.raises(ValueError, match=field.replace("(", r"\(").replace(")", r"\)")):
         M.top1(retrieved, gt)
+
+
+def test_recall_at_100_counts_rank_100_and_not_rank_101():
+    ranked = np.tile(np.arange(150), (3, 1))
+    gts = [[99], [100], [149, 0]]  # ranks 100, 101 and (149 ->) 1
+    np.testing.assert_array_equal(M.recall_at(ranked, gts, 100), [1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(M.recall_at(ranked[:, :50], gts, 100), [0.0, 0.0, 1.0])

@@ -38,7 +38,7 @@ def test_oracle_scores_give_perfect_metrics(bench):
         scores[q, gt[1]] = 1.0
     summary, top5 = evaluate_scores(b, scores)
     m = summary["metrics"]
-    assert m["top1"] == m["top5"] == m["cat"] == m["rq"] == m["mrr"] == m["iou1"] == 1.0
+    assert m["top1"] == m["top5"] == m["cat"] == m["rq"] == m["mrr"] == m["iou1"] == m["recall100"] == 1.0
     assert top5.shape == (b.num_queries, 5)
 
 
@@ -47,7 +47,7 @@ def test_runner_methods_and_report(bench):
     ctx = Context(seed=0, cache_dir=cache)
     results = run(b, ["random", "d2", "proxy_geo"], ctx, log=lambda _: None)
     for r in results.values():
-        assert set(r["metrics"]) == {"top1", "top5", "cat", "iou1", "iou5", "rq", "mrr"}
+        assert set(r["metrics"]) == {"top1", "top5", "cat", "iou1", "iou5", "rq", "mrr", "recall100"}
         assert r["seconds_per_query"] > 0
     # the masked IoU proxy sees the very grid the crop came from; but the 4 CADs of a category
     # differ only in proportions, which box filling removes from the grids: so the category is
