@@ -384,6 +384,11 @@ def train(
     device = config.resolve_device()
     torch.manual_seed(config.seed)
     encoder = Encoder(encoder_config or EncoderConfig("fast")).to(device)
+    saved_encoder = (resume or {}).get("encoder_config")  # states written before it was kept lack it
+    if saved_encoder is not None and saved_encoder != encoder.config.to_dict():
+        changed = sorted(k for k in saved_encoder if saved_encoder[k] != encoder.config.to_dict().get(k))
+        raise ValueError("a resumed run must use the saved encoder; changed: " + ", ".join(
+            f"{k} ({saved_encoder[k]!r} -> {encoder.config.to_dict().get(k)!r})" for k in changed))
     optimizer = torch.optim.Adam(encoder.parameters(), lr=config.lr)
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator(device=device).manual_seed(config.seed)
@@ -429,7 +434,8 @@ def train(
 
     def state() -> dict:
         epoch, next_batch, order = position
-        return {"train_config": dataclasses.asdict(config), "step": step, "epoch": epoch,
+        return {"train_config": dataclasses.asdict(config), "encoder_config": encoder.config.to_dict(),
+                "step": step, "epoch": epoch,
                 "next_batch": next_batch, "order": order, "rng": rng.bit_generator.state,
                 "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                 "encoder": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()},

@@ -238,7 +238,7 @@ def test_train_config_validates():
 
 
 @pytest.mark.slow
-def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
+def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny, capsys):
     from cadret.cli import main
     from model.checkpoint import load_checkpoint
 
@@ -267,6 +267,16 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny):
     assert rc == 0
     resumed = load_checkpoint(out).record
     assert resumed["steps"] == 2 * rec["steps"] == len(resumed["history"]["loss"])
+    # --embed-dim sizes the embedding; a resumed run must keep it
+    small = root / "ckpt16"
+    args = ["train", "--cads", str(root / "cads"), "--scans", str(root / "scans"), "--voxel-cache",
+            str(root / "vox"), "--proxy-cache", str(root / "proxy"), "--epochs", "1", "--batch-size", "8",
+            "--num-samples", "50", "--device", "cpu"]
+    assert main([*args, "--out", str(small), "--embed-dim", "16"]) == 0
+    assert load_checkpoint(small).encoder.config.embed_dim == 16
+    assert main([*args[:-6], "--resume", str(small), "--epochs", "2", "--batch-size", "8", "--num-samples", "50",
+                 "--device", "cpu"]) == 2
+    assert "embed_dim (16 -> 128)" in capsys.readouterr().err
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
