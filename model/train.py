@@ -67,7 +67,7 @@ class TrainConfig:
         mine: m' > 0: each scan also brings the student's own current top-m' CADs into the batch
             (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
             every ``mine_every`` steps), so the list holds the confusions the student makes and
-            the proxy's target on them pushes them down; 0: off.
+            the proxy's target on them pushes them down; 0: off (it did not help: EXPERIMENTS.md).
     """
 
     batch_size: int = 64
