@@ -76,9 +76,11 @@ CROPS = ("box", "instance")
 
 def instance_mesh(vertices: np.ndarray, faces: np.ndarray, vertex_indices: np.ndarray) -> SimpleNamespace:
     """Returns the part of the mesh whose faces have all three vertices in the instance."""
+    from geometry.mesh import faces_within
+
     inside = np.zeros(len(vertices), dtype=bool)
     inside[vertex_indices] = True
-    return SimpleNamespace(vertices=vertices, faces=faces[inside[faces].all(axis=1)])
+    return SimpleNamespace(vertices=vertices, faces=faces_within(faces, inside))
 
 
 def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tuple[list[RealQuery], dict]:

@@ -58,6 +58,13 @@ def load_mesh(path: str | os.PathLike):
     return trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
 
 
+def faces_within(faces: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """Returns the faces (F', 3) whose three vertices are all ``inside`` ((V,) bool): the part of a
+    scene mesh that is one segmented object, without the neighbours its edge triangles touch."""
+    faces = np.asarray(faces)
+    return faces[np.asarray(inside, dtype=bool)[faces].all(axis=1)]
+
+
 def _drop_degenerate(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Returns the (F', 3) faces with three distinct in-range vertices and a non-zero area."""
     in_range = np.all((faces >= 0) & (faces < len(vertices)), axis=1)

@@ -290,6 +290,11 @@ def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: O
     return float(loss.item())
 
 
+def _embed_database(encoder: Encoder, database: CadDatabase, device: torch.device) -> torch.Tensor:
+    """Returns (C, E) every CAD's eval-mode embedding, without gradient, on ``device``."""
+    return torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128, device)).to(device)
+
+
 def mined_rows(encoder: Encoder, scans: TrainingScans, rows: np.ndarray, cad_bank: torch.Tensor, m: int,
                device: torch.device) -> np.ndarray:
     """Returns (B, m) the database rows of the m CADs the student now ranks first for each scan
@@ -458,14 +463,12 @@ def train(
             if step >= total:
                 break
             if config.bank_every and (bank is None or step % config.bank_every == 0):
-                bank = torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128,
-                                                    device)).to(device)
+                bank = _embed_database(encoder, database, device)
             rows = order[b * config.batch_size : (b + 1) * config.batch_size]  # (B,)
             mined = None
             if config.mine:
                 if cad_bank is None or step % config.mine_every == 0:
-                    cad_bank = torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128,
-                                                            device)).to(device)
+                    cad_bank = _embed_database(encoder, database, device)
                 mined = mined_rows(encoder, scans, rows, cad_bank, config.mine, device)
             grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
                                          dedupe=bool(config.bank_every), mined=mined)

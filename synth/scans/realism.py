@@ -182,9 +182,10 @@ class RealismCrop:
 def instance_crop(vertices, faces, vertex_labels, box: OrientedBox, spec: GridSpec, seed: int) -> np.ndarray:
     """Returns the crop grid of ``box`` cut from the faces whose three vertices are the instance's
     (``OWN``): the object as a segmented query sends it, without floor, walls or neighbours."""
+    from geometry.mesh import faces_within
     from synth.scans.crops import object_crop
 
-    own = faces[(vertex_labels[faces] == OWN).all(axis=1)]
+    own = faces_within(faces, vertex_labels == OWN)
     return np.asarray(object_crop(vertices, own, None, box, spec, seed=seed).occupancy, bool)
 
 
