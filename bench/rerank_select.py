@@ -92,8 +92,7 @@ def main() -> int:
     scales = np.stack([[turn_scale(s, k) for k in range(4)] for s in scl]).astype(np.float32)
     from service.serving_index import query_encoder
 
-    scan_side = encoder.query_side()
-    queries = scan_side if args.query_precision == "float32" else query_encoder(scan_side, args.query_precision)
+    queries = encoder if args.query_precision == "float32" else query_encoder(encoder, args.query_precision)
     emb = embed_numpy(queries, grids.reshape(-1, *occ.shape[1:]), scales.reshape(-1, 3),
                       batch_size=64, device="cpu").reshape(len(occ), 4, -1)
     all_cos = np.einsum("qhe,ce->qhc", emb, index.embeddings)  # (Q, 4, C)

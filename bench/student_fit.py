@@ -51,7 +51,7 @@ def main() -> int:
         val = read_validation(args.scans, database, split)
         comps = cache.components(val.scans.proxy_objects(), database.proxy_objects(), config, name=f"P-{split}")
         teacher = combine(comps, config, "combined")  # (Q, C)
-        student = embed_numpy(encoder.query_side(), val.scans.occupancy, val.scans.scale, 128, "cpu") @ cads.T
+        student = embed_numpy(encoder, val.scans.occupancy, val.scans.scale, 128, "cpu") @ cads.T
         s, t = retrieval_accuracy(student, val.gt), retrieval_accuracy(teacher, val.gt)
         s_top = student.argmax(axis=1)
         t_top5 = np.argsort(-teacher, axis=1, kind="stable")[:, :5]

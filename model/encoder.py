@@ -14,12 +14,6 @@ configurations of the same module:
   object; see ``docs/benchmarks/model.md`` for the measured throughput.
 - ``"wide"``: the fast network with 1.5x the channels (24 / 48 / 96), for the capacity A/B.
 
-``towers`` (issue #19's asymmetry A/B) says how scans are embedded: ``"shared"`` (the paper:
-one network for both), ``"split"`` (a second network of the same architecture for scans,
-``Encoder.query_side``) or ``"split-bn"`` (the second network shares every convolution and the
-head, and has only its own BatchNorm layers: partial scans and whole CADs normalised apart).
-``Encoder.forward`` is always the CAD side, so an index builds as before.
-
 Grids are ``[x, y, z]`` in the box frame (docs/ARCHITECTURE.md); the scale vector is the
 unit-norm box extents, so the network sees proportions through ``scale`` only.
 """
@@ -81,9 +75,6 @@ ARCHS: dict[str, _Arch] = {
 }
 
 
-TOWERS = ("shared", "split", "split-bn")
-
-
 @dataclass(frozen=True)
 class EncoderConfig:
     """Hyper-parameters that fully determine the encoder's architecture (not its weights).
@@ -93,20 +84,16 @@ class EncoderConfig:
         embed_dim: size E of the L2-normalised embedding.
         resolution: grid size R (occupancy is R^3); a multiple of 8, at least 8.
         scale_dim: length of the scale vector concatenated before the final Linear layer.
-        towers: ``"shared"``, ``"split"`` or ``"split-bn"`` (module docstring).
     """
 
     arch: str
     embed_dim: int = 128
     resolution: int = 32
     scale_dim: int = 3
-    towers: str = "shared"
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
             raise ValueError(f"EncoderConfig.arch must be one of {sorted(ARCHS)}, got {self.arch!r}")
-        if self.towers not in TOWERS:
-            raise ValueError(f"EncoderConfig.towers must be one of {TOWERS}, got {self.towers!r}")
         for name, low in (("embed_dim", 1), ("resolution", 8), ("scale_dim", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -118,12 +105,8 @@ class EncoderConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """Return the configuration as a JSON-serialisable dict (``towers`` only when not
-        shared: a checkpoint's content hash covers this dict, and older ones lack the key)."""
-        out = dataclasses.asdict(self)
-        if out["towers"] == "shared":
-            del out["towers"]
-        return out
+        """Return the configuration as a JSON-serialisable dict."""
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EncoderConfig:
@@ -182,11 +165,6 @@ class Encoder(nn.Module):
         side = config.resolution // 8
         self.flat_dim = cin * side**3
         self.head = nn.Linear(self.flat_dim + config.scale_dim, config.embed_dim)
-        self.query_tower: Encoder | None = None
-        if config.towers != "shared":
-            self.query_tower = Encoder(dataclasses.replace(config, towers="shared"))
-            if config.towers == "split-bn":
-                _tie_all_but_norms(self.query_tower, self)
         # channels-last 3-D convolutions are faster with oneDNN on CPU (docs/benchmarks/model.md);
         # load_state_dict and .to(device) keep this memory format
         self.to(memory_format=torch.channels_last_3d)
@@ -199,10 +177,6 @@ class Encoder(nn.Module):
             scale: (B, scale_dim) floating tensor (unit-norm box extents).
         """
         return self._embed(self._check_inputs(occupancy, scale), scale)
-
-    def query_side(self) -> Encoder:
-        """The network that embeds scans (queries): this one when the towers are shared."""
-        return self if self.query_tower is None else self.query_tower
 
     def _embed(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """forward() without its input checks: x (B, 1, R, R, R) float, scale (B, scale_dim)."""
@@ -242,18 +216,6 @@ class Encoder(nn.Module):
     def num_parameters(self) -> int:
         """Return the number of trainable parameters."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
-
-
-def _tie_all_but_norms(tower: Encoder, main: Encoder) -> None:
-    """Makes ``tower`` use ``main``'s convolution and Linear parameters (the same tensors, so
-    one optimiser step moves both), keeping its own BatchNorm layers."""
-    theirs_by_name = dict(main.named_modules())
-    for name, mine in tower.named_modules():
-        theirs = theirs_by_name[name]
-        if isinstance(mine, nn.Conv3d | nn.Linear):
-            mine.weight = theirs.weight
-            if mine.bias is not None:
-                mine.bias = theirs.bias
 
 
 def _resolve_device(device: str | torch.device | None) -> torch.device:

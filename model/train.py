@@ -221,7 +221,7 @@ def validate(encoder: Encoder, validation: ValidationSet, database: CadDatabase,
     """Returns Top-1 / Top-5 of the encoder on the validation set against the whole database."""
     if cad_emb is None:
         cad_emb = embed_numpy(encoder, database.occupancy, database.scale, 128, device)
-    q = embed_numpy(encoder.query_side(), validation.scans.occupancy, validation.scans.scale, 128, device)
+    q = embed_numpy(encoder, validation.scans.occupancy, validation.scans.scale, 128, device)
     return retrieval_accuracy(q @ cad_emb.T, validation.gt)
 
 
@@ -276,12 +276,9 @@ def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: O
                 bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None) -> float:
     """Runs one optimiser step on a batch (scans and CADs in one siamese forward pass); returns
     the loss. With a ``bank``, the scans are scored against every CAD (``_against_bank``)."""
+    emb = encoder(grids, scale)  # (B + M, E)
     b = batch.proxy.shape[0]
-    if encoder.query_tower is None:
-        emb = encoder(grids, scale)  # (B + M, E)
-        scan_emb, cad_emb = emb[:b], emb[b:]
-    else:  # the scans through their own tower
-        scan_emb, cad_emb = encoder.query_side()(grids[:b], scale[:b]), encoder(grids[b:], scale[b:])
+    scan_emb, cad_emb = emb[:b], emb[b:]
     if bank is not None:
         cad_emb, batch = _against_bank(cad_emb, batch, bank, proxy_rows)
     loss = objective.loss(scan_emb, cad_emb, batch)
@@ -302,7 +299,7 @@ def mined_rows(encoder: Encoder, scans: TrainingScans, rows: np.ndarray, cad_ban
                device: torch.device) -> np.ndarray:
     """Returns (B, m) the database rows of the m CADs the student now ranks first for each scan
     ``rows`` (eval-mode embeddings, no gradient, best first), against ``cad_bank`` (C, E)."""
-    emb = torch.from_numpy(embed_numpy(encoder.query_side(), scans.occupancy[rows], scans.scale[rows], 128, device))
+    emb = torch.from_numpy(embed_numpy(encoder, scans.occupancy[rows], scans.scale[rows], 128, device))
     scores = emb.to(cad_bank.device) @ cad_bank.T  # (B, C)
     return torch.topk(scores, m, dim=1).indices.cpu().numpy()
 

@@ -131,8 +131,7 @@ def serving_index_of(stored, loaded, checkpoint: Path, cad_root: Path, device: s
         index=stored.index,
         manifest=stored.manifest,
         # queries run through the frozen graph: no GIL round trip per operator (model/encoder.py)
-        encoder=query_encoder(loaded.encoder.query_side(), precision, stored.index) if device == "cpu"
-        else embedding_encoder(loaded.encoder.query_side(), device),
+        encoder=query_encoder(loaded.encoder, precision, stored.index) if device == "cpu" else embedding_encoder(loaded.encoder, device),
         checkpoint_path=Path(checkpoint),
         checkpoint_record=dict(loaded.record),
         cad_root=Path(cad_root),

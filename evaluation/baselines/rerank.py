@@ -47,7 +47,7 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
         stop = min(start + batch_size, len(occupancy))
         grids = np.stack([turn_grid(occupancy[i], k) for i in range(start, stop) for k in turns])
         scales = np.stack([turn_scale(scale[i], k) for i in range(start, stop) for k in turns]).astype(np.float32)
-        emb = embed_numpy(encoder.query_side(), grids, scales, batch_size=batch_size, device="cpu")
+        emb = embed_numpy(encoder, grids, scales, batch_size=batch_size, device="cpu")
         _, rows = index.search(emb, max(rerank, top_k))
         for j in range(stop - start):
             part = slice(j * h, (j + 1) * h)

@@ -95,7 +95,7 @@ def embed_and_score(encoder, benchmark, context) -> MethodResult:
     )
     t0 = time.perf_counter()
     queries = embed_numpy(
-        encoder.query_side(), benchmark.query_occupancy, benchmark.query_scale, batch_size=context.batch_size,
+        encoder, benchmark.query_occupancy, benchmark.query_scale, batch_size=context.batch_size,
         device="cpu",
     )
     scores = cosine_scores(queries, cads)

@@ -175,34 +175,3 @@ def test_bad_arguments(tmp_path):
         save_checkpoint(tmp_path / "x", torch.nn.Linear(2, 2), {})
     with pytest.raises(ValueError, match="record"):
         save_checkpoint(tmp_path / "x", _encoder(), [1, 2])
-
-
-@pytest.mark.parametrize("towers", ["split", "split-bn"])
-def test_both_towers_survive_a_round_trip(tmp_path, towers):
-    torch.manual_seed(0)
-    enc = Encoder(EncoderConfig("fast", towers=towers))
-    enc.train()
-    enc.query_side()(torch.rand(4, 32, 32, 32), torch.rand(4, 3))  # the scan side's own BN statistics
-    enc.eval()
-    save_checkpoint(tmp_path / "ckpt", enc, {})
-    loaded = load_checkpoint(tmp_path / "ckpt").encoder
-    assert loaded.config.towers == towers
-    occ, scale = _inputs()
-    for side in ("cad", "query"):
-        want = embed_numpy(enc if side == "cad" else enc.query_side(), occ, scale)
-        got = embed_numpy(loaded if side == "cad" else loaded.query_side(), occ, scale)
-        np.testing.assert_array_equal(got, want)
-    # the two sides embed differently: their BatchNorm statistics differ
-    assert not np.allclose(embed_numpy(loaded, occ, scale), embed_numpy(loaded.query_side(), occ, scale))
-    if towers == "split-bn":  # still one set of convolutions after loading
-        assert loaded.query_side().features[0][0].weight is loaded.features[0][0].weight
-
-
-def test_a_shared_checkpoint_keeps_its_config_dict_and_hash(tmp_path):
-    """The towers field is absent from a shared encoder's config dict, so the content hash of
-    every checkpoint written before it existed still verifies."""
-    enc = _encoder()
-    assert "towers" not in enc.config.to_dict() and enc.query_side() is enc
-    chash = save_checkpoint(tmp_path / "ckpt", enc, {})
-    assert load_checkpoint(tmp_path / "ckpt").content_hash == chash
-    assert load_checkpoint("checkpoints/default").encoder.query_tower is None

@@ -298,36 +298,3 @@ def test_frozen_encoder_in_bfloat16_embeds_within_a_cosine_of_float32():
     assert all(p.dtype == torch.float32 for p in enc.parameters())
     with pytest.raises(ValueError, match="exclude each other"):
         FrozenEncoder(enc, half=True, bfloat16=True)
-
-
-def test_split_bn_towers_share_every_weight_but_their_normalisation():
-    torch.manual_seed(0)
-    enc = Encoder(EncoderConfig("fast", towers="split-bn"))
-    scan = enc.query_side()
-    assert scan is not enc and scan.config.towers == "shared"
-    pairs = list(zip(scan.named_modules(), enc.named_modules(), strict=False))
-    convs = [(a, b) for (_, a), (_, b) in pairs if isinstance(a, torch.nn.Conv3d | torch.nn.Linear)]
-    norms = [(a, b) for (_, a), (_, b) in pairs if isinstance(a, torch.nn.BatchNorm3d)]
-    assert convs and norms
-    assert all(a.weight is b.weight for a, b in convs)
-    assert all(a is not b and a.weight is not b.weight for a, b in norms)
-    # one optimiser over the whole encoder holds each shared tensor once
-    assert enc.num_parameters() == Encoder(EncoderConfig("fast")).num_parameters() + sum(
-        a.weight.numel() + a.bias.numel() for a, _ in norms)
-    # a train-mode pass of scans moves only the scan side's running statistics
-    before = enc.features[0][1].running_mean.clone()
-    scan.train()
-    scan(torch.rand(2, 32, 32, 32), torch.rand(2, 3))
-    assert torch.equal(enc.features[0][1].running_mean, before)
-    assert not torch.equal(scan.features[0][1].running_mean, before)
-
-
-def test_split_towers_are_two_networks():
-    torch.manual_seed(0)
-    enc = Encoder(EncoderConfig("fast", towers="split"))
-    assert enc.num_parameters() == 2 * Encoder(EncoderConfig("fast")).num_parameters()
-    enc.eval()
-    x, s = torch.rand(2, 32, 32, 32), torch.rand(2, 3)
-    assert not torch.allclose(enc(x, s), enc.query_side()(x, s))
-    with pytest.raises(ValueError, match="towers"):
-        EncoderConfig("fast", towers="three")

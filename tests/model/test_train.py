@@ -523,24 +523,3 @@ def test_mined_rows_are_the_students_own_best_cads_and_join_the_batch(tiny):
     with pytest.raises(ValueError, match="mine"):
         train(scans, db, proxy, TrainConfig(batch_size=4, k=2, device="cpu", mine=len(db) + 1,
                                             objective="listwise"), progress=False)
-
-
-@pytest.mark.parametrize("towers", ["split", "split-bn"])
-def test_training_moves_both_towers_and_validates_scans_on_the_scan_side(tiny, towers):
-    root, db, scans, proxy = tiny
-    val = read_validation(root / "scans", db, "val")
-    cfg = TrainConfig(batch_size=8, epochs=1, device="cpu", objective="listwise", neighbours=2)
-    torch.manual_seed(cfg.seed)
-    init = Encoder(EncoderConfig("fast", towers=towers))
-    result = train(scans, db, proxy, cfg, EncoderConfig("fast", towers=towers), validation=val, progress=False)
-    enc = result.encoder
-    assert enc.config.towers == towers and result.record["encoder_config"]["towers"] == towers
-    # train() seeds torch the same way before building its encoder: init is its starting point
-    for side in (lambda e: e, lambda e: e.query_side()):
-        moved = [not torch.equal(a, b) for a, b in zip(side(init).state_dict().values(),
-                                                       side(enc).state_dict().values(), strict=True)]
-        assert any(moved)
-    q = embed_numpy(enc.query_side(), val.scans.occupancy, val.scans.scale)
-    c = embed_numpy(enc, db.occupancy, db.scale)
-    assert validate(enc, val, db, torch.device("cpu")) == retrieval_accuracy(q @ c.T, val.gt)
-    assert result.history["top1"][-1] == validate(enc, val, db, torch.device("cpu"))["top1"]
