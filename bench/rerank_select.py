@@ -68,9 +68,6 @@ def main() -> int:
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
                    help="the queries' encoder as the service runs it (service.serving_index.query_encoder); "
                    "the CADs stay float32, as the index build embeds them")
-    p.add_argument("--free-space", choices=("mask", "none"), default="mask",
-                   help="for a free_space checkpoint: the queries' known-empty channel from their visibility "
-                   "mask, or none (zeros: a query sent without a mask, as points are)")
     args = p.parse_args()
 
     import torch
@@ -80,12 +77,12 @@ def main() -> int:
     from geometry.overlap import turn_grid, turn_scale
     from index.rerank import BOX_SCALES, BOX_SEARCH, HEADING_TURNS, Ranking, rank_candidates
     from model.checkpoint import load_checkpoint
-    from model.encoder import embed_cads, embed_numpy, scan_free_space
+    from model.encoder import embed_numpy
 
     torch.set_num_threads(args.threads)
     bench = val_benchmark(args)
     encoder = load_checkpoint(args.checkpoint).encoder.eval()
-    cads = embed_cads(encoder, bench.cad_occupancy, bench.cad_scale, batch_size=64, device="cpu")
+    cads = embed_numpy(encoder, bench.cad_occupancy, bench.cad_scale, batch_size=64, device="cpu")
     index = database_index(bench.cad_ids, bench.cad_categories, bench.cad_occupancy, bench.cad_scale, cads)
     print(f"{args.split}: {bench.num_queries} queries, {bench.num_cads} CADs, {args.checkpoint}")
 
@@ -96,12 +93,8 @@ def main() -> int:
     from service.serving_index import query_encoder
 
     queries = encoder if args.query_precision == "float32" else query_encoder(encoder, args.query_precision)
-    free = None
-    if encoder.config.free_space and args.free_space == "mask":
-        known = scan_free_space(occ, bench.queries.mask)
-        free = np.stack([[turn_grid(g, k) for k in range(4)] for g in known]).reshape(-1, *occ.shape[1:])
     emb = embed_numpy(queries, grids.reshape(-1, *occ.shape[1:]), scales.reshape(-1, 3),
-                      batch_size=64, device="cpu", free=free).reshape(len(occ), 4, -1)
+                      batch_size=64, device="cpu").reshape(len(occ), 4, -1)
     all_cos = np.einsum("qhe,ce->qhc", emb, index.embeddings)  # (Q, 4, C)
     gt_sets = [set(g) for g in bench.ground_truth]
 

@@ -159,7 +159,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     from index.rerank import RERANK
     from model.checkpoint import load_checkpoint
     from model.data import load_cad_database
-    from model.encoder import embed_cads
+    from model.encoder import embed_numpy
 
     rerank = RERANK if rerank is None else rerank
     if not (realdata / "scannet" / SCENE).is_dir():
@@ -183,7 +183,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     if teacher is not None:
         top5 = teacher_top5(q_occ, q_scale, [main, real], headings, teacher, proxy_cache)
     else:
-        cad_emb = embed_cads(loaded.encoder, occ, scale, device="cpu")
+        cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
         index = database_index(ids, cats, occ, scale, cad_emb)
         top5 = [r.rows[:5] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, 5,
                                                    heading_by=heading_by, box_search=box_search,

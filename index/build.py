@@ -88,9 +88,8 @@ def embed_grids(encoder, occupancy: np.ndarray, scale: np.ndarray, batch: int, d
     time, each call padded to exactly ``batch`` rows: the CPU kernels differ in the last bits
     between batch sizes (not between rows or their neighbours), so a CAD's embedding does not
     depend on which CADs happened to be embedded with it (a local build, a partial rebuild
-    and a Ray build give the same bits). A ``free_space`` encoder reads each CAD's known-empty
-    channel (``model.encoder.embed_cads``)."""
-    from model.encoder import embed_cads
+    and a Ray build give the same bits)."""
+    from model.encoder import embed_numpy
 
     n, r = occupancy.shape[0], occupancy.shape[1]
     out = np.empty((n, int(encoder.config.embed_dim)), dtype=np.float32)
@@ -99,7 +98,7 @@ def embed_grids(encoder, occupancy: np.ndarray, scale: np.ndarray, batch: int, d
     for start in range(0, n, batch):
         m = min(batch, n - start)
         occ_pad[:m], scale_pad[:m] = occupancy[start:start + m], scale[start:start + m]
-        out[start:start + m] = embed_cads(encoder, occ_pad, scale_pad, batch_size=batch, device=device)[:m]
+        out[start:start + m] = embed_numpy(encoder, occ_pad, scale_pad, batch_size=batch, device=device)[:m]
     return out
 
 

@@ -46,11 +46,6 @@ def register(subparsers) -> None:
     t.add_argument("--arch", choices=("fast", "wide", "paper"), default="fast",
                    help="encoder architecture (wide: the fast network with 1.5x the channels)")
     t.add_argument("--embed-dim", type=int, default=128, help="size of the embedding (the index's dimension)")
-    t.add_argument("--free-space", action="store_true",
-                   help="the encoder also reads the known-empty voxels (a scan's observed space outside its surface)")
-    t.add_argument("--free-drop", type=float, default=0.5,
-                   help="with --free-space: probability per training scan of an empty known-empty channel "
-                   "(a query sent without a visibility mask)")
     t.add_argument("--epochs", type=int, default=10)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--k", type=int, default=5)
@@ -178,7 +173,7 @@ def run_train(args) -> int:
         bank_every=args.bank_every, bank_samples=args.bank_samples, mine=args.mine,
         mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
-        target_temperature=args.target_temperature, free_drop=args.free_drop,
+        target_temperature=args.target_temperature,
     )
     if args.out is None and args.resume is None:
         raise SystemExit("cadret train: give --out (or --resume DIR to continue a run in DIR)")
@@ -198,7 +193,7 @@ def run_train(args) -> int:
     def checkpoint(encoder, metrics) -> None:  # a usable checkpoint after every validation
         save_checkpoint(out, encoder, {"partial": True, "val": metrics})
 
-    result = train(scans, database, proxy, config, EncoderConfig(args.arch, embed_dim=args.embed_dim, free_space=args.free_space), validation=validation,
+    result = train(scans, database, proxy, config, EncoderConfig(args.arch, embed_dim=args.embed_dim), validation=validation,
                    on_validation=checkpoint, resume=resume,
                    on_state=lambda state: save_training_state(out, state))
     record = dict(result.record)

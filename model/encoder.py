@@ -14,11 +14,6 @@ configurations of the same module:
   object; see ``docs/benchmarks/model.md`` for the measured throughput.
 - ``"wide"``: the fast network with 1.5x the channels (24 / 48 / 96), for the capacity A/B.
 
-With ``free_space`` the network reads a second input channel, the voxels known to be empty: a
-scan's observed space outside its surface (the visibility mask the teacher's F_geo reads), a
-CAD's every unoccupied voxel (``cad_free_space``: a CAD is seen whole). A query without a mask
-(points, a mesh, a grid sent alone) gives zeros there: nothing is known to be empty.
-
 Grids are ``[x, y, z]`` in the box frame (docs/ARCHITECTURE.md); the scale vector is the
 unit-norm box extents, so the network sees proportions through ``scale`` only.
 """
@@ -36,8 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["ARCHS", "EncoderConfig", "Encoder", "FrozenEncoder", "cad_free_space", "cpu_bfloat16_supported",
-           "embed_cads", "embed_numpy", "scan_free_space"]
+__all__ = ["ARCHS", "EncoderConfig", "Encoder", "FrozenEncoder", "cpu_bfloat16_supported", "embed_numpy"]
 
 
 @dataclass(frozen=True)
@@ -90,14 +84,12 @@ class EncoderConfig:
         embed_dim: size E of the L2-normalised embedding.
         resolution: grid size R (occupancy is R^3); a multiple of 8, at least 8.
         scale_dim: length of the scale vector concatenated before the final Linear layer.
-        free_space: read the known-empty voxels as a second input channel (module docstring).
     """
 
     arch: str
     embed_dim: int = 128
     resolution: int = 32
     scale_dim: int = 3
-    free_space: bool = False
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -106,26 +98,15 @@ class EncoderConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"EncoderConfig.{name} must be an int >= {low}, got {value!r}")
-        if not isinstance(self.free_space, bool):
-            raise ValueError(f"EncoderConfig.free_space must be a bool, got {self.free_space!r}")
         if self.resolution % 8:
             raise ValueError(
                 f"EncoderConfig.resolution must be a multiple of 8 (three stride-2 stages), "
                 f"got {self.resolution}"
             )
 
-    @property
-    def in_channels(self) -> int:
-        """Input channels: the occupancy, and the known-empty voxels with ``free_space``."""
-        return 2 if self.free_space else 1
-
     def to_dict(self) -> dict[str, Any]:
-        """Return the configuration as a JSON-serialisable dict (``free_space`` only when set:
-        a checkpoint's content hash covers this dict, and older ones lack the key)."""
-        out = dataclasses.asdict(self)
-        if not out["free_space"]:
-            del out["free_space"]
-        return out
+        """Return the configuration as a JSON-serialisable dict."""
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EncoderConfig:
@@ -173,9 +154,9 @@ class Encoder(nn.Module):
             raise ValueError(f"`config` must be an EncoderConfig, got {type(config).__name__}")
         self.config = config
         arch = ARCHS[config.arch]
-        self.input_norm = nn.BatchNorm3d(config.in_channels) if arch.input_norm else nn.Identity()
+        self.input_norm = nn.BatchNorm3d(1) if arch.input_norm else nn.Identity()
         layers: list[nn.Module] = []
-        cin = config.in_channels
+        cin = 1
         for stage in arch.stages:
             layers.append(_downscale(cin, stage))
             layers.extend(_ResidualBlock(stage.channels) for _ in range(stage.blocks))
@@ -188,27 +169,18 @@ class Encoder(nn.Module):
         # load_state_dict and .to(device) keep this memory format
         self.to(memory_format=torch.channels_last_3d)
 
-    def forward(self, occupancy: torch.Tensor, scale: torch.Tensor,
-                free: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, occupancy: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """Return L2-normalised embeddings (B, E).
 
         Args:
             occupancy: (B, R, R, R) or (B, 1, R, R, R) floating tensor, 1 = occupied.
             scale: (B, scale_dim) floating tensor (unit-norm box extents).
-            free: with ``config.free_space``, (B, R, R, R) floating, 1 = known empty (None:
-                zeros, nothing known); otherwise it must be None.
         """
-        x = self._check_inputs(occupancy, scale)
-        if free is not None and not self.config.free_space:
-            raise ValueError("`free` given to an encoder without free_space")
-        if self.config.free_space:
-            free = torch.zeros_like(x) if free is None else self._check_inputs(free, scale)
-            x = torch.cat([x, free.to(x.dtype)], dim=1)  # (B, 2, R, R, R)
-        return self._embed(x, scale)
+        return self._embed(self._check_inputs(occupancy, scale), scale)
 
     def _embed(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """forward() without its input checks: x (B, 1, R, R, R) float, scale (B, scale_dim)."""
-        x = x.contiguous(memory_format=torch.channels_last_3d)  # (B, C, R, R, R)
+        x = x.contiguous(memory_format=torch.channels_last_3d)  # (B, 1, R, R, R)
         x = self.features(self.input_norm(x))  # (B, C, R/8, R/8, R/8)
         # flatten in (C, D, H, W) order whatever the memory format
         x = torch.cat([x.flatten(1), scale.to(x.dtype)], dim=1)  # (B, flat + scale_dim)
@@ -298,7 +270,7 @@ class FrozenEncoder:
         dtype = torch.float16 if half else torch.bfloat16 if bfloat16 else None
         r = encoder.config.resolution
         example = (
-            torch.zeros(2, encoder.config.in_channels, r, r, r, device=self.device),
+            torch.zeros(2, 1, r, r, r, device=self.device),
             torch.full((2, encoder.config.scale_dim), 0.5, device=self.device),
         )
         with torch.no_grad():
@@ -349,7 +321,6 @@ def embed_numpy(
     scale: np.ndarray,
     batch_size: int = 64,
     device: str | torch.device | None = None,
-    free: np.ndarray | None = None,
 ) -> np.ndarray:
     """Return the embeddings (N, E) float32 of N grids, in eval mode and without gradient.
 
@@ -360,8 +331,6 @@ def embed_numpy(
         scale: (N, scale_dim) finite floating array.
         batch_size: objects per forward pass.
         device: where to run; None = CUDA when available, else CPU.
-        free: (N, R, R, R) bool known-empty voxels, for a ``free_space`` encoder (None: zeros;
-            CADs: ``cad_free_space``); an encoder without it refuses one.
     """
     if not isinstance(encoder, Encoder | FrozenEncoder):
         raise ValueError(f"`encoder` must be an Encoder or FrozenEncoder, got {type(encoder).__name__}")
@@ -376,12 +345,6 @@ def embed_numpy(
             f"got {occupancy.shape}"
         )
     n = occupancy.shape[0]
-    if free is not None:
-        if not encoder.config.free_space:
-            raise ValueError("`free` given to an encoder without free_space")
-        free = np.asarray(free)
-        if free.dtype != np.bool_ or free.shape != occupancy.shape:
-            raise ValueError(f"`free` must be a bool array of shape {occupancy.shape}, got {free.dtype} {free.shape}")
     if scale.ndim != 2 or scale.shape != (n, sd):
         raise ValueError(f"`scale` must have shape (N={n}, {sd}), got {scale.shape}")
     if not np.issubdtype(scale.dtype, np.floating):
@@ -415,10 +378,6 @@ def embed_numpy(
                 # as uint8 (the same 0/1 bytes): torch converts uint8 -> float32 much faster than
                 # bool -> float32 (bench/bench_encoder.py --serving prints both)
                 occ = torch.from_numpy(occupancy[start:stop].view(np.uint8)).to(target, torch.float32).unsqueeze(1)
-                if encoder.config.free_space:
-                    known = (torch.zeros_like(occ) if free is None else
-                             torch.from_numpy(free[start:stop].view(np.uint8)).to(target, torch.float32).unsqueeze(1))
-                    occ = torch.cat([occ, known], dim=1)  # (b, 2, R, R, R)
                 sc = torch.from_numpy(scale[start:stop]).to(target, torch.float32)
                 out[start:stop] = encoder._embed(occ, sc).float().cpu().numpy()
     finally:
@@ -427,22 +386,3 @@ def embed_numpy(
         if was_training:
             encoder.train()
     return out
-
-
-def cad_free_space(occupancy: np.ndarray) -> np.ndarray:
-    """The known-empty voxels of CAD grids (N, R, R, R) bool: every unoccupied one (a CAD is
-    seen whole), what a fully observed scan of it would give."""
-    return ~np.asarray(occupancy, dtype=bool)
-
-
-def scan_free_space(occupancy: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """The known-empty voxels of scan crops (N, R, R, R) bool: observed space (``mask``, the
-    sensor's visibility) that holds no surface."""
-    return np.asarray(mask, dtype=bool) & ~np.asarray(occupancy, dtype=bool)
-
-
-def embed_cads(encoder: Encoder | FrozenEncoder, occupancy: np.ndarray, scale: np.ndarray,
-               batch_size: int = 64, device: str | torch.device | None = None) -> np.ndarray:
-    """``embed_numpy`` of CAD grids: with their known-empty channel when the encoder reads one."""
-    free = cad_free_space(occupancy) if encoder.config.free_space else None
-    return embed_numpy(encoder, occupancy, scale, batch_size, device, free=free)

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from model.data import CadDatabase, TrainingScans, ValidationSet
-from model.encoder import Encoder, EncoderConfig, embed_cads, embed_numpy, scan_free_space
+from model.encoder import Encoder, EncoderConfig, embed_numpy
 from model.objectives import Batch, ListwiseObjective, Objective, TopKObjective, make_objective
 from model.proxy.similarity import SOURCES
 from model.ranking import random_baseline, retrieval_accuracy
@@ -68,8 +68,6 @@ class TrainConfig:
             (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
             every ``mine_every`` steps), so the list holds the confusions the student makes and
             the proxy's target on them pushes them down; 0: off (it did not help: EXPERIMENTS.md).
-        free_drop: for an encoder with ``free_space``, the probability per training scan that its
-            known-empty channel is zeros (a query sent without a visibility mask).
     """
 
     batch_size: int = 64
@@ -97,7 +95,6 @@ class TrainConfig:
     target_temperature: float = 0.02
     mine: int = 0
     mine_every: int = 20
-    free_drop: float = 0.5
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
@@ -110,7 +107,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.k ({self.k}) must be <= batch_size ({self.batch_size})")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"TrainConfig.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        for name in ("flip", "partial", "free_drop"):
+        for name in ("flip", "partial"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
@@ -223,29 +220,9 @@ def validate(encoder: Encoder, validation: ValidationSet, database: CadDatabase,
              device: torch.device, cad_emb: np.ndarray | None = None) -> dict[str, float]:
     """Returns Top-1 / Top-5 of the encoder on the validation set against the whole database."""
     if cad_emb is None:
-        cad_emb = embed_cads(encoder, database.occupancy, database.scale, 128, device)
-    q = embed_scans(encoder, validation.scans, None, device)
+        cad_emb = embed_numpy(encoder, database.occupancy, database.scale, 128, device)
+    q = embed_numpy(encoder, validation.scans.occupancy, validation.scans.scale, 128, device)
     return retrieval_accuracy(q @ cad_emb.T, validation.gt)
-
-
-def embed_scans(encoder: Encoder, scans: TrainingScans, rows: np.ndarray | None, device: torch.device) -> np.ndarray:
-    """Returns (B, E) the eval-mode embeddings of scans ``rows`` (None: all), with their
-    known-empty channel (``scan_free_space`` of the visibility mask) when the encoder reads one."""
-    rows = np.arange(len(scans)) if rows is None else rows
-    occ = scans.occupancy[rows]
-    free = scan_free_space(occ, scans.mask[rows]) if encoder.config.free_space else None
-    return embed_numpy(encoder, occ, scans.scale[rows], 128, device, free=free)
-
-
-def _free_grids(scans: TrainingScans, database: CadDatabase, rows: np.ndarray, cads: torch.Tensor,
-                rng: np.random.Generator, drop: float, device: torch.device) -> torch.Tensor:
-    """Returns (B + M, R, R, R) float the known-empty channel of a batch: the B scans' (each
-    zeroed with probability ``drop``, as a query without a mask), then the M CADs'."""
-    free = scan_free_space(scans.occupancy[rows], scans.mask[rows])
-    if drop:
-        free[rng.random(len(rows)) < drop] = False
-    cad_occ = database.occupancy[cads.numpy()]
-    return torch.from_numpy(np.concatenate([free, ~cad_occ])).to(device, torch.float32)
 
 
 def _check_training_scans(scans: object) -> TrainingScans:
@@ -296,11 +273,10 @@ def _against_bank(cad_emb: torch.Tensor, batch: Batch, bank: torch.Tensor,
 
 def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: Objective,
                 grids: torch.Tensor, scale: torch.Tensor, batch: Batch, step: int,
-                bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None,
-                free: torch.Tensor | None = None) -> float:
+                bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None) -> float:
     """Runs one optimiser step on a batch (scans and CADs in one siamese forward pass); returns
     the loss. With a ``bank``, the scans are scored against every CAD (``_against_bank``)."""
-    emb = encoder(grids, scale, free)  # (B + M, E)
+    emb = encoder(grids, scale)  # (B + M, E)
     b = batch.proxy.shape[0]
     scan_emb, cad_emb = emb[:b], emb[b:]
     if bank is not None:
@@ -316,14 +292,14 @@ def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: O
 
 def _embed_database(encoder: Encoder, database: CadDatabase, device: torch.device) -> torch.Tensor:
     """Returns (C, E) every CAD's eval-mode embedding, without gradient, on ``device``."""
-    return torch.from_numpy(embed_cads(encoder, database.occupancy, database.scale, 128, device)).to(device)
+    return torch.from_numpy(embed_numpy(encoder, database.occupancy, database.scale, 128, device)).to(device)
 
 
 def mined_rows(encoder: Encoder, scans: TrainingScans, rows: np.ndarray, cad_bank: torch.Tensor, m: int,
                device: torch.device) -> np.ndarray:
     """Returns (B, m) the database rows of the m CADs the student now ranks first for each scan
     ``rows`` (eval-mode embeddings, no gradient, best first), against ``cad_bank`` (C, E)."""
-    emb = torch.from_numpy(embed_scans(encoder, scans, rows, device))
+    emb = torch.from_numpy(embed_numpy(encoder, scans.occupancy[rows], scans.scale[rows], 128, device))
     scores = emb.to(cad_bank.device) @ cad_bank.T  # (B, C)
     return torch.topk(scores, m, dim=1).indices.cpu().numpy()
 
@@ -406,8 +382,6 @@ def train(
         raise ValueError("`neighbours` and `mine` need the top-k, listwise or embedding MSE objective")
     if config.mine > len(database):
         raise ValueError(f"`mine` ({config.mine}) exceeds the {len(database)} database CADs")
-    if (encoder_config is not None and encoder_config.free_space) and config.partial:
-        raise ValueError("`partial` cuts the occupancy alone: it does not combine with a free_space encoder")
     if resume is not None:
         _check_resume(config, resume)
     if config.threads is not None:
@@ -501,21 +475,15 @@ def train(
             n_scans = batch.proxy.shape[0]
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
-            free = None
-            if encoder.config.free_space:  # both channels moved alike: one flip and one shift
-                free = _free_grids(scans, database, rows, batch.cad_rows, rng, config.free_drop, device)
-                both = random_shift(random_flip(torch.cat([grids, free]), rng, config.flip), rng, config.max_shift)
-                grids, free = both[:len(grids)], both[len(grids):]
-            else:
-                grids = random_flip(grids, rng, config.flip)
-                grids = random_shift(grids, rng, config.max_shift)
+            grids = random_flip(grids, rng, config.flip)
+            grids = random_shift(grids, rng, config.max_shift)
             if config.thin:  # the scans only: the CADs are what a query is compared with
                 grids = torch.cat([random_thinning(grids[:n_scans], rng, config.thin), grids[n_scans:]])
             if config.warmup or config.schedule != "constant":
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(config, step, total)
             proxy_rows = torch.from_numpy(similarity[rows]).to(device) if bank is not None else None
-            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows, free)
+            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows)
             step += 1
             position = (epoch, b + 1, order) if b + 1 < steps_per_epoch else (epoch + 1, 0, None)
             history["step"].append(step)

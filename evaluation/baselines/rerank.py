@@ -59,10 +59,10 @@ def pipeline_scores(encoder, benchmark, context, headings: int, rerank: int) -> 
     query and ``rerank`` candidates re-ranked (0: learned only)."""
     import torch
 
-    from model.encoder import embed_cads
+    from model.encoder import embed_numpy
 
     torch.set_num_threads(context.threads)
-    cads = embed_cads(encoder, benchmark.cad_occupancy, benchmark.cad_scale,
+    cads = embed_numpy(encoder, benchmark.cad_occupancy, benchmark.cad_scale,
                        batch_size=context.batch_size, device="cpu")
     index = database_index(benchmark.cad_ids, benchmark.cad_categories, benchmark.cad_occupancy,
                            benchmark.cad_scale, cads)

@@ -86,19 +86,17 @@ def embed_and_score(encoder, benchmark, context) -> MethodResult:
     """Returns cosine scores of a trained encoder, timing the query side (embed + score)."""
     import torch
 
-    from model.encoder import embed_cads, embed_numpy, scan_free_space
+    from model.encoder import embed_numpy
 
     torch.set_num_threads(context.threads)
-    cads = embed_cads(
+    cads = embed_numpy(
         encoder, benchmark.cad_occupancy, benchmark.cad_scale, batch_size=context.batch_size,
         device="cpu",
     )
     t0 = time.perf_counter()
-    free = (scan_free_space(benchmark.query_occupancy, benchmark.queries.mask)
-            if getattr(encoder.config, "free_space", False) else None)
     queries = embed_numpy(
         encoder, benchmark.query_occupancy, benchmark.query_scale, batch_size=context.batch_size,
-        device="cpu", free=free,
+        device="cpu",
     )
     scores = cosine_scores(queries, cads)
     dt = time.perf_counter() - t0

@@ -175,15 +175,3 @@ def test_bad_arguments(tmp_path):
         save_checkpoint(tmp_path / "x", torch.nn.Linear(2, 2), {})
     with pytest.raises(ValueError, match="record"):
         save_checkpoint(tmp_path / "x", _encoder(), [1, 2])
-
-
-def test_a_free_space_checkpoint_round_trips_and_a_plain_one_keeps_its_hash(tmp_path):
-    enc = _encoder(free_space=True)
-    save_checkpoint(tmp_path / "free", enc, {})
-    loaded = load_checkpoint(tmp_path / "free")
-    assert loaded.config.free_space and loaded.encoder.config.in_channels == 2
-    occ, scale = _inputs()
-    np.testing.assert_array_equal(embed_numpy(loaded.encoder, occ, scale, free=~occ),
-                                  embed_numpy(enc, occ, scale, free=~occ))
-    # the field is absent from a plain encoder's config dict: checkpoints written before it verify
-    assert load_checkpoint("checkpoints/default").config.free_space is False

@@ -298,37 +298,3 @@ def test_frozen_encoder_in_bfloat16_embeds_within_a_cosine_of_float32():
     assert all(p.dtype == torch.float32 for p in enc.parameters())
     with pytest.raises(ValueError, match="exclude each other"):
         FrozenEncoder(enc, half=True, bfloat16=True)
-
-
-def test_free_space_encoder_reads_a_second_channel_and_zeros_when_none_is_given():
-    from model.encoder import cad_free_space, embed_cads, scan_free_space
-
-    torch.manual_seed(0)
-    enc = Encoder(EncoderConfig("fast", free_space=True)).eval()
-    assert enc.config.in_channels == 2 and enc.features[0][0].in_channels == 2
-    assert enc.config.to_dict()["free_space"] is True and "free_space" not in EncoderConfig("fast").to_dict()
-    rng = np.random.default_rng(0)
-    occ = rng.random((3, 32, 32, 32)) > 0.9
-    mask = rng.random((3, 32, 32, 32)) > 0.5
-    scale = rng.random((3, 3)).astype(np.float32)
-    free = scan_free_space(occ, mask)
-    assert not (free & occ).any() and not (free & ~mask).any() and (free == (mask & ~occ)).all()
-    assert (cad_free_space(occ) == ~occ).all()
-    zeros = embed_numpy(enc, occ, scale)
-    np.testing.assert_array_equal(zeros, embed_numpy(enc, occ, scale, free=np.zeros_like(occ)))
-    with_free = embed_numpy(enc, occ, scale, free=free)
-    assert np.abs(with_free - zeros).max() > 1e-3  # the channel is read
-    with torch.no_grad():
-        eager = enc(torch.from_numpy(occ).float(), torch.from_numpy(scale), torch.from_numpy(free).float())
-    np.testing.assert_allclose(with_free, eager.numpy(), atol=1e-5)
-    np.testing.assert_allclose(embed_cads(enc, occ, scale), embed_numpy(enc, occ, scale, free=~occ), atol=0)
-    frozen = FrozenEncoder(enc)
-    np.testing.assert_allclose(embed_numpy(frozen, occ, scale, free=free), with_free, atol=1e-5)
-    np.testing.assert_allclose(embed_numpy(frozen, occ, scale), zeros, atol=1e-5)
-    plain = Encoder(EncoderConfig("fast")).eval()
-    with pytest.raises(ValueError, match="free_space"):
-        embed_numpy(plain, occ, scale, free=free)
-    with pytest.raises(ValueError, match="free_space"):
-        plain(torch.zeros(1, 32, 32, 32), torch.zeros(1, 3), torch.zeros(1, 32, 32, 32))
-    with pytest.raises(ValueError, match="bool"):
-        embed_numpy(enc, occ, scale, free=free[:2])

@@ -523,37 +523,3 @@ def test_mined_rows_are_the_students_own_best_cads_and_join_the_batch(tiny):
     with pytest.raises(ValueError, match="mine"):
         train(scans, db, proxy, TrainConfig(batch_size=4, k=2, device="cpu", mine=len(db) + 1,
                                             objective="listwise"), progress=False)
-
-
-def test_free_space_batches_hold_the_scans_visibility_and_the_cads_complement(tiny):
-    from model.encoder import scan_free_space
-    from model.train import _free_grids
-
-    _, db, scans, _ = tiny
-    rows, cads = np.arange(8), torch.tensor([0, 3, 5])
-    free = _free_grids(scans, db, rows, cads, np.random.default_rng(0), 0.0, torch.device("cpu")).numpy() > 0
-    np.testing.assert_array_equal(free[:8], scan_free_space(scans.occupancy[rows], scans.mask[rows]))
-    np.testing.assert_array_equal(free[8:], ~db.occupancy[[0, 3, 5]])
-    dropped = _free_grids(scans, db, np.arange(len(scans)), cads, np.random.default_rng(0), 0.5,
-                          torch.device("cpu")).numpy()[: len(scans)] > 0
-    empty = ~dropped.reshape(len(scans), -1).any(axis=1)
-    assert 0.2 < empty.mean() < 0.8  # about half the scans lose their channel, the others keep it whole
-    kept = ~empty
-    np.testing.assert_array_equal(dropped[kept], scan_free_space(scans.occupancy, scans.mask)[kept])
-
-
-def test_free_space_training_validates_with_the_scans_masks(tiny):
-    from model.encoder import embed_cads, scan_free_space
-
-    root, db, scans, proxy = tiny
-    val = read_validation(root / "scans", db, "val")
-    cfg = TrainConfig(batch_size=8, epochs=1, device="cpu", objective="listwise", neighbours=2)
-    result = train(scans, db, proxy, cfg, EncoderConfig("fast", free_space=True), validation=val, progress=False)
-    enc = result.encoder
-    assert result.record["encoder_config"]["free_space"] is True
-    q = embed_numpy(enc, val.scans.occupancy, val.scans.scale, free=scan_free_space(val.scans.occupancy, val.scans.mask))
-    c = embed_cads(enc, db.occupancy, db.scale)
-    assert validate(enc, val, db, torch.device("cpu")) == retrieval_accuracy(q @ c.T, val.gt)
-    with pytest.raises(ValueError, match="partial"):
-        train(scans, db, proxy, dataclasses.replace(cfg, partial=0.5), EncoderConfig("fast", free_space=True),
-              progress=False)
