@@ -78,6 +78,8 @@ def register(subparsers) -> None:
                    help="probability per training scan of losing its back or bottom (a wall, the floor)")
     t.add_argument("--temperature", type=float, default=0.05, help="listwise: the student's softmax temperature")
     t.add_argument("--target-temperature", type=float, default=0.02, help="listwise: the proxy's softmax temperature")
+    t.add_argument("--ema", type=float, default=0.0,
+                   help="keep, validate and save a moving average of the weights with this decay (0: off)")
     t.set_defaults(func=run_train)
 
 
@@ -173,7 +175,7 @@ def run_train(args) -> int:
         bank_every=args.bank_every, bank_samples=args.bank_samples, mine=args.mine,
         mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
-        target_temperature=args.target_temperature,
+        target_temperature=args.target_temperature, ema=args.ema,
     )
     if args.out is None and args.resume is None:
         raise SystemExit("cadret train: give --out (or --resume DIR to continue a run in DIR)")

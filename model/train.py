@@ -13,6 +13,7 @@ type with no field for CAD ids; ground truth enters only through the optional
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -68,6 +69,8 @@ class TrainConfig:
             (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
             every ``mine_every`` steps), so the list holds the confusions the student makes and
             the proxy's target on them pushes them down; 0: off (it did not help: EXPERIMENTS.md).
+        ema: > 0: validate, checkpoint and return an exponential moving average of the weights
+            (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off.
     """
 
     batch_size: int = 64
@@ -95,6 +98,7 @@ class TrainConfig:
     target_temperature: float = 0.02
     mine: int = 0
     mine_every: int = 20
+    ema: float = 0.0
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
@@ -111,6 +115,8 @@ class TrainConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
+        if not (isinstance(self.ema, int | float) and not isinstance(self.ema, bool) and 0.0 <= self.ema < 1.0):
+            raise ValueError(f"TrainConfig.ema must be a decay in [0, 1), got {self.ema!r}")
         for name in ("sigma", "lr", "temperature", "target_temperature"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -223,6 +229,20 @@ def validate(encoder: Encoder, validation: ValidationSet, database: CadDatabase,
         cad_emb = embed_numpy(encoder, database.occupancy, database.scale, 128, device)
     q = embed_numpy(encoder, validation.scans.occupancy, validation.scans.scale, 128, device)
     return retrieval_accuracy(q @ cad_emb.T, validation.gt)
+
+
+def ema_update(average: Encoder, encoder: Encoder, decay: float, step: int) -> None:
+    """Moves ``average``'s weights and BatchNorm statistics towards ``encoder``'s after optimiser
+    step ``step`` (1-based); integer buffers (BatchNorm's batch counts) are copied."""
+    # a plain mean of the steps so far until 1/step falls below 1 - decay, so no random start lingers
+    d = min(decay, 1.0 - 1.0 / step)
+    with torch.no_grad():
+        target = encoder.state_dict()
+        for name, value in average.state_dict().items():
+            if value.dtype.is_floating_point:
+                value.lerp_(target[name], 1.0 - d)
+            else:
+                value.copy_(target[name])
 
 
 def _check_training_scans(scans: object) -> TrainingScans:
@@ -395,6 +415,9 @@ def train(
         raise ValueError("a resumed run must use the saved encoder; changed: " + ", ".join(
             f"{k} ({saved_encoder[k]!r} -> {encoder.config.to_dict().get(k)!r})" for k in changed))
     optimizer = torch.optim.Adam(encoder.parameters(), lr=config.lr)
+    average = None
+    if config.ema:
+        average = copy.deepcopy(encoder).eval()  # a copy draws no random numbers: training is unchanged
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator(device=device).manual_seed(config.seed)
     positives = _positives(similarity, config.neighbours)
@@ -419,6 +442,8 @@ def train(
     if resume is not None:
         encoder.load_state_dict(resume["encoder"])
         optimizer.load_state_dict(resume["optimizer"])
+        if average is not None:
+            average.load_state_dict(resume["ema_encoder"])
         rng.bit_generator.state = resume["rng"]
         gen.set_state(resume["generator"])
         torch.set_rng_state(resume["torch_rng"])
@@ -445,6 +470,8 @@ def train(
                 "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                 "encoder": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()},
                 "optimizer": optimizer.state_dict(),
+                "ema_encoder": None if average is None else {
+                    k: v.detach().cpu().clone() for k, v in average.state_dict().items()},
                 "bank": None if bank is None else bank.detach().cpu().clone(),
                 "cad_bank": None if cad_bank is None else cad_bank.detach().cpu().clone(),
                 "history": {k: list(v) for k, v in history.items()},
@@ -485,6 +512,8 @@ def train(
             proxy_rows = torch.from_numpy(similarity[rows]).to(device) if bank is not None else None
             loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows)
             step += 1
+            if average is not None:
+                ema_update(average, encoder, config.ema, step)
             position = (epoch, b + 1, order) if b + 1 < steps_per_epoch else (epoch + 1, 0, None)
             history["step"].append(step)
             history["loss"].append(loss)
@@ -493,14 +522,14 @@ def train(
                 bar.set_postfix(epoch=epoch, loss=f"{np.mean(history['loss'][-20:]):.4f}")
         last = step >= total or epoch == config.epochs
         if validation is not None and (epoch % config.val_every == 0 or last):
-            metrics = validate(encoder, validation, database, device)
+            metrics = validate(encoder if average is None else average, validation, database, device)
             history["val_epoch"].append(epoch)
             history["top1"].append(metrics["top1"])
             history["top5"].append(metrics["top5"])
             if bar is not None:
                 bar.write(f"epoch {epoch}: val top1 {metrics['top1']:.3f} top5 {metrics['top5']:.3f}")
             if on_validation is not None:
-                on_validation(encoder, metrics)
+                on_validation(encoder if average is None else average, metrics)
             if on_state is not None:
                 on_state(state())
         if last:
@@ -518,4 +547,4 @@ def train(
     )
     if history["top1"]:
         record["final_val"] = {"top1": history["top1"][-1], "top5": history["top5"][-1]}
-    return TrainResult(encoder=encoder, history=history, record=record, state=final_state)
+    return TrainResult(encoder=encoder if average is None else average, history=history, record=record, state=final_state)

@@ -304,7 +304,8 @@ def _weights(encoder) -> dict:
 
 @pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5},
                                    {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2},
-                                   {"objective": "listwise", "neighbours": 2, "mine": 3, "mine_every": 3}])
+                                   {"objective": "listwise", "neighbours": 2, "mine": 3, "mine_every": 3},
+                                   {"objective": "listwise", "neighbours": 2, "ema": 0.6}])
 def test_resumed_training_continues_exactly(tiny, extra):
     """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
     steps (the stop falls inside the second epoch: the saved batch order is used)."""
@@ -325,6 +326,31 @@ def test_resumed_training_continues_exactly(tiny, extra):
         assert torch.equal(straight.state["cad_bank"], resumed.state["cad_bank"])
     with pytest.raises(ValueError, match="lr"):
         train(scans, db, proxy, dataclasses.replace(cfg, lr=1e-2), progress=False, resume=first.state)
+
+
+def test_ema_returns_the_running_then_exponential_average_and_leaves_training_alone(tiny):
+    """With ``ema`` 0.5 the returned encoder after 3 steps is w1/4 + w2/4 + w3/2 of the live
+    weights w_t after step t (a mean while 1/t > 1 - decay, then the exponential average), and
+    the losses are those of the same run without it."""
+    _, db, scans, proxy = tiny
+    cfg = TrainConfig(batch_size=4, k=2, epochs=1, num_samples=50, device="cpu", objective="listwise",
+                      neighbours=2)
+    live = [_weights(train(scans, db, proxy, dataclasses.replace(cfg, max_steps=t), progress=False).encoder)
+            for t in (1, 2, 3)]
+    plain = train(scans, db, proxy, dataclasses.replace(cfg, max_steps=3), progress=False)
+    averaged = train(scans, db, proxy, dataclasses.replace(cfg, max_steps=3, ema=0.5), progress=False)
+    assert averaged.history["loss"] == plain.history["loss"]
+    assert all(torch.equal(v, plain.state["encoder"][k]) for k, v in averaged.state["encoder"].items())
+    got = _weights(averaged.encoder)
+    for name, value in got.items():
+        if value.dtype.is_floating_point:
+            want = 0.25 * live[0][name] + 0.25 * live[1][name] + 0.5 * live[2][name]
+            assert torch.allclose(value, want, atol=1e-6), name
+        else:
+            assert torch.equal(value, live[2][name])
+    assert not all(torch.equal(got[k], live[2][k]) for k in got)
+    with pytest.raises(ValueError, match="ema"):
+        TrainConfig(ema=1.0)
 
 
 def test_resumed_cosine_run_continues_exactly_and_keeps_its_length(tiny):
