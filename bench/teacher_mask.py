@@ -1,6 +1,7 @@
 """What the observed-space mask is worth to the teacher: the brute-force proxy's Top1 and category
 agreement on synthetic crops with their masks, and with the whole grid counted as observed (what
-a real crop gets: ``cadret evaluate-real --teacher``). One line per (mask, proxy source).
+a real crop gets: ``cadret evaluate-real --teacher``), and so with the CADs' surface shells in place
+of their solids (what ``cadret train --shell`` shows the student). One line per (mask, proxy source).
 
     python bench/teacher_mask.py --cads DIR --scans DIR [--split train] [--voxel-cache DIR]
         [--proxy-cache DIR] [--queries 300]
@@ -42,14 +43,19 @@ def main() -> int:
     truth = read_ground_truth(args.scans)
     keys = [str(scans.object_key[i]) for i in idx]
     print(f"{args.split}: {n} crops, {len(db)} CADs")
-    for name, mask in (("observed mask", scans.mask[idx]), ("all observed", np.ones_like(scans.mask[idx]))):
-        geo, percep, _, _ = query_components(scans.occupancy[idx], mask, scans.scale[idx], db.occupancy,
+    from geometry.overlap import surface_shell
+
+    everything = np.ones_like(scans.mask[idx])
+    for name, mask, grids in (("observed mask", scans.mask[idx], db.occupancy),
+                              ("all observed", everything, db.occupancy),
+                              ("all obs, shells", everything, surface_shell(db.occupancy))):
+        geo, percep, _, _ = query_components(scans.occupancy[idx], mask, scans.scale[idx], grids,
                                              db.scale, feats.desc.astype(np.float32), config)
         for source in ("combined", "geometric", "perceptual"):
             top = combine({"geometric": geo, "perceptual": percep}, config, source).argmax(axis=1)
             top1 = np.mean([db.ids[t] in truth.get(k, []) for t, k in zip(top, keys, strict=True)])
             cat = np.mean(db.categories[top] == scans.category[idx])
-            print(f"{name:14s} {source:10s} top1 {top1:.3f} cat {cat:.3f}", flush=True)
+            print(f"{name:16s} {source:10s} top1 {top1:.3f} cat {cat:.3f}", flush=True)
     return 0
 
 
