@@ -74,6 +74,8 @@ def register(subparsers) -> None:
                      help="rank by the brute-force proxy of this source instead (the student's teacher)")
     r.add_argument("--proxy-cache", type=Path, default=None,
                    help="with --teacher: cache folder of the CADs' perceptual features")
+    r.add_argument("--teacher-shells", action="store_true",
+                   help="with --teacher: F_geo against the CADs' surface shells instead of their solids")
     r.add_argument("--crop", choices=("box", "instance"), default="box",
                    help="box: every surface in the instance box (default); instance: the instance's own faces")
     r.add_argument("--cads", type=Path, required=True, help="default CAD database folder")

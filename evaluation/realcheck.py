@@ -115,13 +115,14 @@ def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tu
 
 
 def teacher_top5(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headings: int, source: str,
-                 proxy_cache: Path | None = None) -> list[np.ndarray]:
+                 proxy_cache: Path | None = None, shells: bool = False) -> list[np.ndarray]:
     """Returns each query's 5 best CAD rows (over ``databases`` in order) by the brute-force proxy,
     the student's teacher: its best score over ``headings`` quarter turns. A real crop has no
     observed-space mask, so all of its grid counts as observed (F_geo then also penalises CAD
-    surface where the scan saw nothing)."""
+    surface where the scan saw nothing). ``shells``: F_geo compares with the CADs' surface
+    shells, not their solids (what the mask would have cut away is mostly their inside)."""
     from evaluation.baselines.proxy_retrieval import query_components
-    from geometry.overlap import turn_grid, turn_scale
+    from geometry.overlap import surface_shell, turn_grid, turn_scale
     from index.rerank import HEADING_TURNS
     from model.proxy import ProxyConfig, ProxyObjects
     from model.proxy.similarity import ProxyCache, combine, compute_features
@@ -134,6 +135,8 @@ def teacher_top5(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headin
         descs.append(feats.desc.astype(np.float32))
     cad_desc = np.concatenate(descs)
     occ = np.concatenate([d.occupancy for d in databases])
+    if shells:
+        occ = surface_shell(occ)
     scale = np.concatenate([d.scale for d in databases])
     best = np.full((len(q_occ), len(occ)), -np.inf, dtype=np.float32)
     for k in HEADING_TURNS[headings]:
@@ -147,14 +150,16 @@ def teacher_top5(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headin
 def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
-              crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None) -> dict:
+              crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
+              teacher_shells: bool = False) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
     quarter turns of each instance box, ``rerank`` candidates re-ranked (default: the service's;
     ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each.
     With ``teacher`` (a proxy source) the brute-force proxy ranks instead (``teacher_top5``), and
-    no checkpoint is read. ``crop`` is ``scene_queries``'."""
+    no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
+    ``scene_queries``'."""
     from evaluation.baselines.rerank import database_index, ranked_rows
     from index.rerank import RERANK
     from model.checkpoint import load_checkpoint
@@ -181,7 +186,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
     if teacher is not None:
-        top5 = teacher_top5(q_occ, q_scale, [main, real], headings, teacher, proxy_cache)
+        top5 = teacher_top5(q_occ, q_scale, [main, real], headings, teacher, proxy_cache, teacher_shells)
     else:
         cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
         index = database_index(ids, cats, occ, scale, cad_emb)
@@ -200,6 +205,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     real_hits = sum(any(t.startswith("real:") for t in r["top5"]) for r in rows)
     report = {
         **facts, "checkpoint": None if checkpoint is None else str(checkpoint), "teacher": teacher,
+        **({"teacher_shells": teacher_shells} if teacher else {}),
         "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
         **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
                                "cosine_weight": cosine_weight}),
@@ -257,7 +263,8 @@ def run_cli(args) -> int:
     report = run_check(args.checkpoint, args.cads, Path(realdata), args.voxel_cache, args.figures,
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
                        box_search=args.box_search, cosine_weight=args.cosine_weight,
-                       crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache)
+                       crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
+                       teacher_shells=args.teacher_shells)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -101,6 +101,27 @@ def test_teacher_finds_a_turned_cad_only_with_the_heading_search(source):
         assert [int(t[0]) for t in top1] != list(range(6))
 
 
+def test_teacher_on_shells_finds_the_cad_whose_surface_the_scan_saw():
+    """The scan of a solid cube shows its surface shell. Against solids, F_geo prefers a CAD of two
+    of the cube's faces (IoU 780 / 2,168 = 0.36) to the cube itself (2,168 / 8,000 = 0.27); against
+    the CADs' shells the cube scores 1 and ranks first."""
+    from types import SimpleNamespace
+
+    from evaluation.realcheck import teacher_top5
+    from geometry.overlap import surface_shell
+
+    cube = np.zeros((32, 32, 32), dtype=bool)
+    cube[6:26, 6:26, 6:26] = True
+    faces = np.zeros_like(cube)
+    faces[6, 6:26, 6:26] = faces[6:26, 6:26, 6] = True
+    occ = np.stack([faces, cube])
+    scale = np.full((2, 3), 3 ** -0.5, dtype=np.float32)
+    db = [SimpleNamespace(occupancy=occ, scale=scale)]
+    query = surface_shell(cube[None])
+    assert int(teacher_top5(query, scale[:1], db, 1, "geometric")[0][0]) == 0
+    assert int(teacher_top5(query, scale[:1], db, 1, "geometric", shells=True)[0][0]) == 1
+
+
 def test_instance_crops_hold_a_part_of_the_box_crops_points(realdata):
     """The instance's own faces are a subset of the surface in its box: never more points, and
     fewer wherever a neighbour, the floor or a wall reaches into the box (most instances)."""
