@@ -46,8 +46,6 @@ def register(subparsers) -> None:
     t.add_argument("--arch", choices=("fast", "wide", "paper"), default="fast",
                    help="encoder architecture (wide: the fast network with 1.5x the channels)")
     t.add_argument("--embed-dim", type=int, default=128, help="size of the embedding (the index's dimension)")
-    t.add_argument("--shell", action="store_true",
-                   help="the encoder sees every grid's surface shell (a CAD's solid as a scan's surface)")
     t.add_argument("--epochs", type=int, default=10)
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--k", type=int, default=5)
@@ -197,7 +195,7 @@ def run_train(args) -> int:
     def checkpoint(encoder, metrics) -> None:  # a usable checkpoint after every validation
         save_checkpoint(out, encoder, {"partial": True, "val": metrics})
 
-    result = train(scans, database, proxy, config, EncoderConfig(args.arch, embed_dim=args.embed_dim, shell=args.shell), validation=validation,
+    result = train(scans, database, proxy, config, EncoderConfig(args.arch, embed_dim=args.embed_dim), validation=validation,
                    on_validation=checkpoint, resume=resume,
                    on_state=lambda state: save_training_state(out, state))
     record = dict(result.record)

@@ -84,15 +84,12 @@ class EncoderConfig:
         embed_dim: size E of the L2-normalised embedding.
         resolution: grid size R (occupancy is R^3); a multiple of 8, at least 8.
         scale_dim: length of the scale vector concatenated before the final Linear layer.
-        shell: the network sees each grid's surface shell (``surface_shell``), so a CAD's solid
-            and a scan's surface reach it alike; False: the grid as given.
     """
 
     arch: str
     embed_dim: int = 128
     resolution: int = 32
     scale_dim: int = 3
-    shell: bool = False
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHS:
@@ -101,8 +98,6 @@ class EncoderConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"EncoderConfig.{name} must be an int >= {low}, got {value!r}")
-        if not isinstance(self.shell, bool):
-            raise ValueError(f"EncoderConfig.shell must be a bool, got {self.shell!r}")
         if self.resolution % 8:
             raise ValueError(
                 f"EncoderConfig.resolution must be a multiple of 8 (three stride-2 stages), "
@@ -111,10 +106,7 @@ class EncoderConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Return the configuration as a JSON-serialisable dict."""
-        data = dataclasses.asdict(self)
-        if not self.shell:  # written only when set: checkpoints from before it keep their content hash
-            del data["shell"]
-        return data
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EncoderConfig:
@@ -128,26 +120,6 @@ class EncoderConfig:
         if "arch" not in data:
             raise ValueError("encoder config lacks the required key 'arch'")
         return cls(**dict(data))
-
-
-def surface_shell(x: torch.Tensor) -> torch.Tensor:
-    """Returns the occupied voxels of (B, 1, R, R, R) 0/1 grids that have an empty (or outside)
-    6-neighbour, as ``geometry.overlap.surface_shell`` does for numpy grids."""
-    p = F.pad(x, (1, 1, 1, 1, 1, 1))  # outside the grid counts as empty
-    r = x.shape[-1]
-    inner = x
-    for axis in (2, 3, 4):
-        for start in (0, 2):
-            inner = inner * _shifted(p, axis, start, r)
-    return x - inner
-
-
-def _shifted(p: torch.Tensor, axis: int, start: int, r: int) -> torch.Tensor:
-    """The (B, 1, R, R, R) window of the padded grid ``p`` moved by one voxel along ``axis``."""
-    out = p
-    for a in (2, 3, 4):
-        out = out.narrow(a, start if a == axis else 1, r)
-    return out
 
 
 class _ResidualBlock(nn.Module):
@@ -208,8 +180,6 @@ class Encoder(nn.Module):
 
     def _embed(self, x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """forward() without its input checks: x (B, 1, R, R, R) float, scale (B, scale_dim)."""
-        if self.config.shell:
-            x = surface_shell(x)
         x = x.contiguous(memory_format=torch.channels_last_3d)  # (B, 1, R, R, R)
         x = self.features(self.input_norm(x))  # (B, C, R/8, R/8, R/8)
         # flatten in (C, D, H, W) order whatever the memory format

@@ -133,38 +133,6 @@ def test_corrupted_grids_retrieve_their_source_without_a_scale_clue(encoder):
 
 
 # ------------------------------------------------------------------ errors
-def test_shell_encoder_sees_a_solid_as_its_surface_shell():
-    """With ``shell`` the network embeds a solid exactly as the numpy shell of it (geometry's
-    ``surface_shell``, the re-ranker's), and differs from the plain network on solids only."""
-    from geometry.overlap import surface_shell as numpy_shell
-    from model.encoder import surface_shell
-
-    rng = np.random.default_rng(3)
-    solids = np.zeros((4, 32, 32, 32), dtype=bool)
-    for i in range(4):
-        lo = rng.integers(2, 10, 3)
-        hi = lo + rng.integers(8, 20, 3)
-        solids[i, lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
-    noise = rng.random((2, 32, 32, 32)) < 0.6
-    every = np.concatenate([solids, noise])
-    got = surface_shell(torch.from_numpy(every).float().unsqueeze(1)).squeeze(1).numpy()
-    np.testing.assert_array_equal(got.astype(bool), numpy_shell(every))
-    torch.manual_seed(0)
-    shelled = Encoder(EncoderConfig("fast", shell=True)).eval()
-    plain = Encoder(EncoderConfig("fast")).eval()
-    plain.load_state_dict(shelled.state_dict())
-    scale = np.ones((4, 3), dtype=np.float32)
-    a = embed_numpy(shelled, solids, scale)
-    b = embed_numpy(shelled, numpy_shell(solids), scale)
-    np.testing.assert_allclose(a, b, atol=1e-6)
-    np.testing.assert_allclose(embed_numpy(plain, numpy_shell(solids), scale), b, atol=1e-6)
-    assert np.abs(embed_numpy(plain, solids, scale) - a).max() > 1e-3
-    assert EncoderConfig.from_dict(EncoderConfig("fast", shell=True).to_dict()).shell is True
-    assert EncoderConfig.from_dict({"arch": "fast"}).shell is False  # checkpoints written before it
-    with pytest.raises(ValueError, match="shell"):
-        EncoderConfig("fast", shell=1)
-
-
 def test_config_validation():
     with pytest.raises(ValueError, match="arch"):
         EncoderConfig("resnet")

@@ -277,11 +277,10 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny, capsys):
     assert main([*args[:-6], "--resume", str(small), "--epochs", "2", "--batch-size", "8", "--num-samples", "50",
                  "--device", "cpu"]) == 2
     assert "embed_dim (16 -> 128)" in capsys.readouterr().err
-    # --shell and --ema reach the saved checkpoint: its config and its record
-    shelled = root / "ckpt_shell"
-    assert main([*args, "--out", str(shelled), "--shell", "--ema", "0.9"]) == 0
-    loaded = load_checkpoint(shelled)
-    assert loaded.encoder.config.shell is True and loaded.record["train_config"]["ema"] == 0.9
+    # --ema reaches the saved checkpoint's record
+    averaged = root / "ckpt_ema"
+    assert main([*args, "--out", str(averaged), "--ema", "0.9"]) == 0
+    assert load_checkpoint(averaged).record["train_config"]["ema"] == 0.9
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
