@@ -47,6 +47,7 @@ def main() -> int:
 
     everything = np.ones_like(scans.mask[idx])
     for name, mask, grids in (("observed mask", scans.mask[idx], db.occupancy),
+                              ("obs mask, shells", scans.mask[idx], surface_shell(db.occupancy)),
                               ("all observed", everything, db.occupancy),
                               ("all obs, shells", everything, surface_shell(db.occupancy))):
         geo, percep, _, _ = query_components(scans.occupancy[idx], mask, scans.scale[idx], grids,
