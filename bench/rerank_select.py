@@ -62,7 +62,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -113,7 +113,7 @@ def main() -> int:
         return np.argsort(-(iou * np.exp(-d / tau**2)), axis=1, kind="stable")[:, :n]
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
-                 extra_coarse=0, boxes=None):
+                 extra_coarse=0, boxes=None, oracle=False, quota=False):
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
@@ -129,11 +129,20 @@ def main() -> int:
             top = np.argsort(-best, kind="stable")[:n]
             recall.append(bool(gt_sets[i] & set(top.tolist())))
             rows = np.argsort(-cos, axis=1, kind="stable")[:, :n]
+            if quota:  # each heading's own best N / H, not the N best cosines over all headings
+                rows = rows[:, : n // len(turns)]
             if extra_coarse:  # the best CADs by coarse-grid overlap, per heading
                 rows = np.concatenate([rows, coarse_rows(i, turns, extra_coarse, tau)], axis=1)
             if extra_scale:  # the CADs of the nearest box proportions, per heading
                 d = ((scales[i, turns][:, None, :] - index.scales[None]) ** 2).sum(-1)  # (H, C)
                 rows = np.concatenate([rows, np.argsort(d, axis=1, kind="stable")[:, :extra_scale]], axis=1)
+            if oracle:  # the ground truth forced into the N re-ranked candidates: a learned stage of recall 1
+                cand = np.unique(rows[rows >= 0])
+                keep = cand[np.lexsort((cand, -cos[:, cand].max(axis=0)))][:rerank]  # what the re-ranker keeps
+                missing = [g for g in bench.ground_truth[i] if g not in set(keep.tolist())]
+                if missing:
+                    keep[len(keep) - len(missing):] = missing
+                rows = np.tile(keep, (len(turns), 1))
             ranked = rank_candidates(index, grids[i, turns], scales[i, turns], emb[i, turns], rows, ranking)
             row_scores = best.copy()
             row_scores[ranked.rows] = 2.0 + ranked.score
@@ -143,7 +152,7 @@ def main() -> int:
                                   bench.cad_categories, bench.cad_occupancy)
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
-        print(f"headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
+        print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
               f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
@@ -178,6 +187,9 @@ def main() -> int:
         "n400": [served, dict(served, rerank=400, blend=0.0), dict(served, rerank=400, blend=0.0, boxes=BOX_SEARCH[4])],
         "boxes2": [served, dict(served, boxes=BOX_SEARCH[4]),
                    dict(served, boxes=[(sx, 1, sz) for sx in (0.94, 1.0, 1.06) for sz in (0.94, 1.0, 1.06)])],
+        "oracle": [served, dict(served, oracle=True), dict(served, headings=1), dict(served, headings=1, oracle=True),
+                   dict(served, rerank=bench.num_cads)],
+        "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),
                      dict(served, overlap="tolerant", blend=0.25)],
