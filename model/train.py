@@ -70,7 +70,8 @@ class TrainConfig:
             every ``mine_every`` steps), so the list holds the confusions the student makes and
             the proxy's target on them pushes them down; 0: off (it did not help: EXPERIMENTS.md).
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
-            (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off.
+            (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
+            (it did not raise the served Top1 at 450 or 900 steps: EXPERIMENTS.md).
     """
 
     batch_size: int = 64
