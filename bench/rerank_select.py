@@ -139,7 +139,8 @@ def main() -> int:
             if oracle:  # the ground truth forced into the N re-ranked candidates: a learned stage of recall 1
                 cand = np.unique(rows[rows >= 0])
                 keep = cand[np.lexsort((cand, -cos[:, cand].max(axis=0)))][:rerank]  # what the re-ranker keeps
-                missing = [g for g in bench.ground_truth[i] if g not in set(keep.tolist())]
+                kept = set(keep.tolist())
+                missing = [g for g in bench.ground_truth[i] if g not in kept]
                 if missing:
                     keep[len(keep) - len(missing):] = missing
                 rows = np.tile(keep, (len(turns), 1))

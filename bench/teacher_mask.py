@@ -1,7 +1,8 @@
 """What the observed-space mask is worth to the teacher: the brute-force proxy's Top1 and category
 agreement on synthetic crops with their masks, and with the whole grid counted as observed (what
 a real crop gets: ``cadret evaluate-real --teacher``), and so with the CADs' surface shells in place
-of their solids (what ``cadret train --shell`` shows the student). One line per (mask, proxy source).
+of their solids (a mask cuts a solid's unseen inside away; a shell lacks it). One line per (mask,
+proxy source).
 
     python bench/teacher_mask.py --cads DIR --scans DIR [--split train] [--voxel-cache DIR]
         [--proxy-cache DIR] [--queries 300]
@@ -46,10 +47,11 @@ def main() -> int:
     from geometry.overlap import surface_shell
 
     everything = np.ones_like(scans.mask[idx])
+    shells = surface_shell(db.occupancy)
     for name, mask, grids in (("observed mask", scans.mask[idx], db.occupancy),
-                              ("obs mask, shells", scans.mask[idx], surface_shell(db.occupancy)),
+                              ("obs mask, shells", scans.mask[idx], shells),
                               ("all observed", everything, db.occupancy),
-                              ("all obs, shells", everything, surface_shell(db.occupancy))):
+                              ("all obs, shells", everything, shells)):
         geo, percep, _, _ = query_components(scans.occupancy[idx], mask, scans.scale[idx], grids,
                                              db.scale, feats.desc.astype(np.float32), config)
         for source in ("combined", "geometric", "perceptual"):

@@ -419,6 +419,7 @@ def train(
     average = None
     if config.ema:
         average = copy.deepcopy(encoder).eval()  # a copy draws no random numbers: training is unchanged
+    kept = encoder if average is None else average  # what is validated, checkpointed and returned
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator(device=device).manual_seed(config.seed)
     positives = _positives(similarity, config.neighbours)
@@ -523,14 +524,14 @@ def train(
                 bar.set_postfix(epoch=epoch, loss=f"{np.mean(history['loss'][-20:]):.4f}")
         last = step >= total or epoch == config.epochs
         if validation is not None and (epoch % config.val_every == 0 or last):
-            metrics = validate(encoder if average is None else average, validation, database, device)
+            metrics = validate(kept, validation, database, device)
             history["val_epoch"].append(epoch)
             history["top1"].append(metrics["top1"])
             history["top5"].append(metrics["top5"])
             if bar is not None:
                 bar.write(f"epoch {epoch}: val top1 {metrics['top1']:.3f} top5 {metrics['top5']:.3f}")
             if on_validation is not None:
-                on_validation(encoder if average is None else average, metrics)
+                on_validation(kept, metrics)
             if on_state is not None:
                 on_state(state())
         if last:
@@ -548,4 +549,4 @@ def train(
     )
     if history["top1"]:
         record["final_val"] = {"top1": history["top1"][-1], "top5": history["top5"][-1]}
-    return TrainResult(encoder=encoder if average is None else average, history=history, record=record, state=final_state)
+    return TrainResult(encoder=kept, history=history, record=record, state=final_state)
