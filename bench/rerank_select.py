@@ -68,6 +68,11 @@ def main() -> int:
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
                    help="the queries' encoder as the service runs it (service.serving_index.query_encoder); "
                    "the CADs stay float32, as the index build embeds them")
+    p.add_argument("--tta", choices=("none", "mirror"), default="none",
+                   help="mirror: a test-time ensemble, each side also embedded mirrored in X (the front and up stay); "
+                   "the cosine is the mean of the plain and the mirrored pair's")
+    p.add_argument("--ensemble", type=Path, default=None,
+                   help="a second checkpoint; the cosine is the mean of the two networks' (a capacity diagnostic)")
     args = p.parse_args()
 
     import torch
@@ -82,9 +87,19 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     bench = val_benchmark(args)
     encoder = load_checkpoint(args.checkpoint).encoder.eval()
-    cads = embed_numpy(encoder, bench.cad_occupancy, bench.cad_scale, batch_size=64, device="cpu")
+    encoders = [encoder] + ([load_checkpoint(args.ensemble).encoder.eval()] if args.ensemble else [])
+
+    def embed_views(nets, grids, scales):
+        """Unit embeddings whose inner product is the mean cosine over networks and views."""
+        parts = [embed_numpy(n, g, scales, batch_size=64, device="cpu") for n in nets
+                 for g in ([grids] + ([np.ascontiguousarray(grids[:, ::-1])] if args.tta == "mirror" else []))]
+        parts = [x / np.linalg.norm(x, axis=1, keepdims=True) for x in parts]
+        return np.concatenate(parts, axis=1) / np.sqrt(len(parts))
+
+    cads = embed_views(encoders, bench.cad_occupancy, bench.cad_scale)
     index = database_index(bench.cad_ids, bench.cad_categories, bench.cad_occupancy, bench.cad_scale, cads)
-    print(f"{args.split}: {bench.num_queries} queries, {bench.num_cads} CADs, {args.checkpoint}")
+    print(f"{args.split}: {bench.num_queries} queries, {bench.num_cads} CADs, {args.checkpoint}"
+          f"{' + ' + str(args.ensemble) if args.ensemble else ''}, tta {args.tta}")
 
     # every query under 4 headings, embedded once
     occ, scl = bench.query_occupancy, bench.query_scale
@@ -93,8 +108,8 @@ def main() -> int:
     from service.serving_index import query_encoder
 
     queries = encoder if args.query_precision == "float32" else query_encoder(encoder, args.query_precision)
-    emb = embed_numpy(queries, grids.reshape(-1, *occ.shape[1:]), scales.reshape(-1, 3),
-                      batch_size=64, device="cpu").reshape(len(occ), 4, -1)
+    emb = embed_views([queries] + encoders[1:], grids.reshape(-1, *occ.shape[1:]),
+                      scales.reshape(-1, 3)).reshape(len(occ), 4, -1)
     all_cos = np.einsum("qhe,ce->qhc", emb, index.embeddings)  # (Q, 4, C)
     gt_sets = [set(g) for g in bench.ground_truth]
 

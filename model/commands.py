@@ -80,6 +80,12 @@ def register(subparsers) -> None:
     t.add_argument("--target-temperature", type=float, default=0.02, help="listwise: the proxy's softmax temperature")
     t.add_argument("--ema", type=float, default=0.0,
                    help="keep, validate and save a moving average of the weights with this decay (0: off)")
+    t.add_argument("--refit-scans", type=Path, default=None,
+                   help="the training scans re-cut in boxes fitted to their points (`cadret synth predicted "
+                   "--boxes fitted --fitted-heading nearest --splits train val`), for --refit")
+    t.add_argument("--refit", type=float, default=0.0,
+                   help="probability per training scan of reading it in its --refit-scans box, with the proxy "
+                   "of its own box (0: off)")
     t.set_defaults(func=run_train)
 
 
@@ -175,8 +181,10 @@ def run_train(args) -> int:
         bank_every=args.bank_every, bank_samples=args.bank_samples, mine=args.mine,
         mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
-        target_temperature=args.target_temperature, ema=args.ema,
+        target_temperature=args.target_temperature, ema=args.ema, refit=args.refit,
     )
+    if args.refit and args.refit_scans is None:
+        raise SystemExit("cadret train: --refit needs --refit-scans DIR")
     if args.out is None and args.resume is None:
         raise SystemExit("cadret train: give --out (or --resume DIR to continue a run in DIR)")
     resume = load_training_state(args.resume) if args.resume is not None else None
@@ -195,16 +203,18 @@ def run_train(args) -> int:
     def checkpoint(encoder, metrics) -> None:  # a usable checkpoint after every validation
         save_checkpoint(out, encoder, {"partial": True, "val": metrics})
 
+    refit = read_training_scans(args.refit_scans, "train") if args.refit else None
     result = train(scans, database, proxy, config, EncoderConfig(args.arch, embed_dim=args.embed_dim), validation=validation,
                    on_validation=checkpoint, resume=resume,
-                   on_state=lambda state: save_training_state(out, state))
+                   on_state=lambda state: save_training_state(out, state), refit=refit)
     record = dict(result.record)
     scans_manifest = _read_scans_manifest(args.scans)
     record.update(
         command=_command_line(args),
         data={"scans": str(args.scans), "cads": str(args.cads),
               "scans_seed": scans_manifest.get("seed"), "preset": scans_manifest.get("preset"),
-              "protocol": scans_manifest.get("protocol"), "scenes": scans_manifest.get("scenes")},
+              "protocol": scans_manifest.get("protocol"), "scenes": scans_manifest.get("scenes"),
+              **({"refit_scans": str(args.refit_scans)} if args.refit else {})},
         proxy={"descriptor": proxy_config.perceptual.descriptor, "weights": [proxy_config.weight_percep,
                proxy_config.weight_geo], "scale_tau": proxy_config.scale_tau},
         total_seconds=round(time.perf_counter() - start, 1),

@@ -69,6 +69,11 @@ class TrainConfig:
             (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
             every ``mine_every`` steps), so the list holds the confusions the student makes and
             the proxy's target on them pushes them down; 0: off (it did not help: EXPERIMENTS.md).
+        refit: probability per training scan of being read in its refitted box instead (``train``'s
+            ``refit`` crops: the same object cut in the box fitted to its observed points, as the
+            service fits a point query's), its proxy row staying the one of its own box: the
+            student learns to answer from a loose, offset box what the teacher answers from a
+            true one; 0: off.
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
             (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
             (it did not raise the served Top1 at 450 or 900 steps: EXPERIMENTS.md).
@@ -100,6 +105,7 @@ class TrainConfig:
     mine: int = 0
     mine_every: int = 20
     ema: float = 0.0
+    refit: float = 0.0
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
@@ -112,7 +118,7 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.k ({self.k}) must be <= batch_size ({self.batch_size})")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"TrainConfig.schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        for name in ("flip", "partial"):
+        for name in ("flip", "partial", "refit"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
@@ -246,6 +252,21 @@ def ema_update(average: Encoder, encoder: Encoder, decay: float, step: int) -> N
                 value.copy_(target[name])
 
 
+def refit_scans(grids: torch.Tensor, scale: torch.Tensor, refit: TrainingScans, rows: np.ndarray,
+                rng: np.random.Generator, p: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Returns the batch's grids (B + M, R, R, R) and scales (B + M, 3) where each of the B scans,
+    with probability ``p``, is replaced by its crop ``rows`` of ``refit`` (the CADs stay); ``p``
+    0 draws nothing from ``rng``."""
+    if not p:
+        return grids, scale
+    picked = np.flatnonzero(rng.random(len(rows)) < p)
+    if picked.size:
+        grids, scale = grids.clone(), scale.clone()
+        grids[picked] = torch.from_numpy(refit.occupancy[rows[picked]]).to(grids.device, grids.dtype)
+        scale[picked] = torch.from_numpy(refit.scale[rows[picked]]).to(scale.device, scale.dtype)
+    return grids, scale
+
+
 def _check_training_scans(scans: object) -> TrainingScans:
     # exactly TrainingScans: a subclass or any other container could carry associations
     if type(scans) is not TrainingScans:
@@ -360,6 +381,7 @@ def train(
     on_validation: Callable[[Encoder, dict], None] | None = None,
     resume: dict | None = None,
     on_state: Callable[[dict], None] | None = None,
+    refit: TrainingScans | None = None,
 ) -> TrainResult:
     """Trains an encoder on weak supervision and returns it with its curves and record.
 
@@ -378,8 +400,17 @@ def train(
             where it stopped (same weights, optimiser, RNGs, batch order, bank); ``config`` may
             differ from the saved one only in ``RESUMABLE_CHANGES``.
         on_state: called with the resumable state after each validation (after ``on_validation``).
+        refit: the same N objects as ``scans``, in the same order, cut in other boxes (``cadret
+            synth predicted --boxes fitted``); read with probability ``config.refit`` per scan.
     """
     scans = _check_training_scans(scans)
+    if config.refit and refit is None:
+        raise ValueError("`config.refit` > 0 needs the `refit` crops")
+    if refit is not None:
+        refit = _check_training_scans(refit)
+        if refit.occupancy.shape != scans.occupancy.shape or not np.array_equal(refit.object_key, scans.object_key):
+            raise ValueError("`refit` must hold the training scans' objects in their order "
+                             f"({len(refit)} crops against {len(scans)})")
     if not isinstance(database, CadDatabase):
         raise TypeError(f"`database` must be model.data.CadDatabase, got {type(database).__name__}")
     if objective is None:
@@ -502,6 +533,8 @@ def train(
             grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
                                          dedupe=bool(config.bank_every), mined=mined)
             n_scans = batch.proxy.shape[0]
+            if config.refit:
+                grids, scale = refit_scans(grids, scale, refit, rows, rng, config.refit)
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
             grids = random_flip(grids, rng, config.flip)

@@ -281,6 +281,16 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny, capsys):
     averaged = root / "ckpt_ema"
     assert main([*args, "--out", str(averaged), "--ema", "0.9"]) == 0
     assert load_checkpoint(averaged).record["train_config"]["ema"] == 0.9
+    # --refit reads the --refit-scans crops and names them in the record; alone it is refused
+    from synth.scans.repredict import repredict_scans
+
+    repredict_scans(root / "scans", root / "fit_cli", splits=("train",), boxes="fitted", heading="nearest")
+    refitted = root / "ckpt_refit"
+    assert main([*args, "--out", str(refitted), "--refit", "0.5", "--refit-scans", str(root / "fit_cli")]) == 0
+    rec = load_checkpoint(refitted).record
+    assert rec["train_config"]["refit"] == 0.5 and rec["data"]["refit_scans"] == str(root / "fit_cli")
+    with pytest.raises(SystemExit, match="--refit needs --refit-scans"):
+        main([*args, "--out", str(root / "ckpt_x"), "--refit", "0.5"])
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
@@ -474,6 +484,58 @@ def test_random_partial_cuts_the_back_or_the_bottom_and_keeps_every_grid():
     assert all(o.sum() == 1 for o in outs)
     rng = np.random.default_rng(0)
     assert random_partial(solid, rng, 0.0) is solid and rng.random() == np.random.default_rng(0).random()
+
+
+def test_refit_swaps_the_picked_scans_for_their_other_box_and_leaves_the_cads():
+    from model.train import refit_scans
+
+    r, b, m = 8, 40, 5
+    rng = np.random.default_rng(3)
+    own = TrainingScans(rng.random((b, r, r, r)) < 0.3, np.ones((b, r, r, r), bool),
+                        rng.random((b, 3)).astype(np.float32), np.array(["c"] * b),
+                        np.array([f"s:{i}" for i in range(b)]))
+    other = dataclasses.replace(own, occupancy=rng.random((b, r, r, r)) < 0.3,
+                                scale=rng.random((b, 3)).astype(np.float32))
+    rows = rng.permutation(b)[:16]
+    grids = torch.cat([torch.from_numpy(own.occupancy[rows]).float(), torch.rand(m, r, r, r)])
+    scale = torch.cat([torch.from_numpy(own.scale[rows]), torch.rand(m, 3)])
+    all_g, all_s = refit_scans(grids, scale, other, rows, np.random.default_rng(0), 1.0)
+    assert torch.equal(all_g[:16], torch.from_numpy(other.occupancy[rows]).float())
+    assert torch.equal(all_s[:16], torch.from_numpy(other.scale[rows]))
+    assert torch.equal(all_g[16:], grids[16:]) and torch.equal(all_s[16:], scale[16:])
+    half_g, _ = refit_scans(grids, scale, other, rows, np.random.default_rng(0), 0.5)
+    swapped = [torch.equal(half_g[i], all_g[i]) for i in range(16)]
+    kept = [torch.equal(half_g[i], grids[i]) for i in range(16)]
+    assert all(a != k for a, k in zip(swapped, kept, strict=True)) and 3 <= sum(swapped) <= 13
+    assert not torch.equal(grids[:16], all_g[:16])  # the input is not changed in place
+    rng = np.random.default_rng(0)
+    assert refit_scans(grids, scale, other, rows, rng, 0.0)[0] is grids
+    assert rng.random() == np.random.default_rng(0).random()
+
+
+def test_training_on_refitted_boxes_reads_their_crops_with_the_proxy_of_the_own_box(tiny, tmp_path):
+    """With ``refit`` 1 and no other random draw, the first epoch's losses are those of training
+    on the refitted crops themselves with the proxy of the original boxes: the scans the network
+    sees are the refitted ones, the teacher's rows are not."""
+    from synth.scans.repredict import repredict_scans
+
+    root, db, scans, proxy = tiny
+    repredict_scans(root / "scans", tmp_path / "fit", splits=("train",), boxes="fitted", heading="nearest")
+    fit = read_training_scans(tmp_path / "fit", "train")
+    assert np.array_equal(fit.object_key, scans.object_key) and not np.array_equal(fit.occupancy, scans.occupancy)
+    cfg = TrainConfig(batch_size=4, k=2, epochs=1, device="cpu", objective="listwise", neighbours=2,
+                      max_shift=0, max_steps=4)
+    refitted = train(scans, db, proxy, dataclasses.replace(cfg, refit=1.0), progress=False, refit=fit)
+    direct = train(fit, db, proxy, cfg, progress=False)
+    plain = train(scans, db, proxy, cfg, progress=False)
+    assert refitted.history["loss"] == direct.history["loss"] != plain.history["loss"]
+    assert refitted.record["train_config"]["refit"] == 1.0
+    with pytest.raises(ValueError, match="needs the `refit` crops"):
+        train(scans, db, proxy, dataclasses.replace(cfg, refit=0.5), progress=False)
+    with pytest.raises(ValueError, match="objects in their order"):
+        train(scans, db, proxy, dataclasses.replace(cfg, refit=0.5), progress=False, refit=fit.subset(np.arange(len(fit))[::-1]))
+    with pytest.raises(ValueError, match="refit"):
+        TrainConfig(refit=1.5)
 
 
 def test_wide_encoder_is_the_fast_one_with_more_channels():
