@@ -51,6 +51,16 @@ def raw_vertex_grids(crops, scans: Path) -> np.ndarray:
     return grids
 
 
+def shift_grid(grid: np.ndarray, dx: int, dz: int) -> np.ndarray:
+    """The (R, R, R) grid moved by dx voxels in X and dz in Z, zero-filled."""
+    out = np.zeros_like(grid)
+    r = grid.shape[0]
+    src = (slice(max(0, -dx), r - max(0, dx)), slice(None), slice(max(0, -dz), r - max(0, dz)))
+    dst = (slice(max(0, dx), r - max(0, -dx)), slice(None), slice(max(0, dz), r - max(0, -dz)))
+    out[dst] = grid[src]
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -62,7 +72,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -128,7 +138,7 @@ def main() -> int:
         return np.argsort(-(iou * np.exp(-d / tau**2)), axis=1, kind="stable")[:, :n]
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
-                 extra_coarse=0, boxes=None, oracle=False, quota=False):
+                 extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None):
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
@@ -159,7 +169,12 @@ def main() -> int:
                 if missing:
                     keep[len(keep) - len(missing):] = missing
                 rows = np.tile(keep, (len(turns), 1))
-            ranked = rank_candidates(index, grids[i, turns], scales[i, turns], emb[i, turns], rows, ranking)
+            g, sc, e = grids[i, turns], scales[i, turns], emb[i, turns]
+            if shifts:  # each heading also re-ranked with its grid moved (x, z) voxels: a box off-centre
+                g = np.stack([shift_grid(h, dx, dz) for h in g for dx, dz in shifts])
+                sc, e = np.repeat(sc, len(shifts), axis=0), np.repeat(e, len(shifts), axis=0)
+                rows = np.repeat(rows, len(shifts), axis=0)
+            ranked = rank_candidates(index, g, sc, e, rows, ranking)
             row_scores = best.copy()
             row_scores[ranked.rows] = 2.0 + ranked.score
             scores[i] = row_scores
@@ -205,6 +220,9 @@ def main() -> int:
                    dict(served, boxes=[(sx, 1, sz) for sx in (0.94, 1.0, 1.06) for sz in (0.94, 1.0, 1.06)])],
         "oracle": [served, dict(served, oracle=True), dict(served, headings=1), dict(served, headings=1, oracle=True),
                    dict(served, rerank=bench.num_cads)],
+        "box-search": [served, dict(served, boxes=BOX_SEARCH[4])],
+        "shift": [dict(served, shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]),
+                  dict(served, boxes=BOX_SEARCH[4], shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),
