@@ -52,13 +52,12 @@ def raw_vertex_grids(crops, scans: Path) -> np.ndarray:
 
 
 def shift_grid(grid: np.ndarray, dx: int, dz: int) -> np.ndarray:
-    """The (R, R, R) grid moved by dx voxels in X and dz in Z, zero-filled."""
-    out = np.zeros_like(grid)
-    r = grid.shape[0]
-    src = (slice(max(0, -dx), r - max(0, dx)), slice(None), slice(max(0, -dz), r - max(0, dz)))
-    dst = (slice(max(0, dx), r - max(0, -dx)), slice(None), slice(max(0, dz), r - max(0, -dz)))
-    out[dst] = grid[src]
-    return out
+    """The (R, R, R) grid moved by dx voxels in X and dz in Z, zero-filled (``model.train.shift_grids``)."""
+    import torch
+
+    from model.train import shift_grids
+
+    return shift_grids(torch.from_numpy(grid[None]), (dx, 0, dz))[0].numpy()
 
 
 def main() -> int:

@@ -73,7 +73,7 @@ class TrainConfig:
             ``refit`` crops: the same object cut in the box fitted to its observed points, as the
             service fits a point query's), its proxy row staying the one of its own box: the
             student learns to answer from a loose, offset box what the teacher answers from a
-            true one; 0: off.
+            true one; 0: off (fitted boxes +0.02 served, the real scene no gain: EXPERIMENTS.md).
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
             (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
             (it did not raise the served Top1 at 450 or 900 steps: EXPERIMENTS.md).
