@@ -100,10 +100,9 @@ def main() -> int:
 
     def embed_views(nets, grids, scales):
         """Unit embeddings whose inner product is the mean cosine over networks and views."""
-        parts = [embed_numpy(n, g, scales, batch_size=64, device="cpu") for n in nets
+        parts = [embed_numpy(n, g, scales, batch_size=64, device="cpu") for n in nets  # each part unit-norm
                  for g in ([grids] + ([np.ascontiguousarray(grids[:, ::-1])] if args.tta == "mirror" else []))]
-        parts = [x / np.linalg.norm(x, axis=1, keepdims=True) for x in parts]
-        return np.concatenate(parts, axis=1) / np.sqrt(len(parts))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1) / np.sqrt(len(parts))
 
     cads = embed_views(encoders, bench.cad_occupancy, bench.cad_scale)
     index = database_index(bench.cad_ids, bench.cad_categories, bench.cad_occupancy, bench.cad_scale, cads)

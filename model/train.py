@@ -73,10 +73,10 @@ class TrainConfig:
             ``refit`` crops: the same object cut in the box fitted to its observed points, as the
             service fits a point query's), its proxy row staying the one of its own box: the
             student learns to answer from a loose, offset box what the teacher answers from a
-            true one; 0: off (fitted boxes +0.02 served, the real scene no gain: EXPERIMENTS.md).
+            true one; 0: off (not adopted: EXPERIMENTS.md).
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
             (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
-            (it did not raise the served Top1 at 450 or 900 steps: EXPERIMENTS.md).
+            (not adopted: EXPERIMENTS.md).
     """
 
     batch_size: int = 64
@@ -252,7 +252,7 @@ def ema_update(average: Encoder, encoder: Encoder, decay: float, step: int) -> N
                 value.copy_(target[name])
 
 
-def refit_scans(grids: torch.Tensor, scale: torch.Tensor, refit: TrainingScans, rows: np.ndarray,
+def refit_scans(grids: torch.Tensor, scale: torch.Tensor, refit: TrainingScans | None, rows: np.ndarray,
                 rng: np.random.Generator, p: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Returns the batch's grids (B + M, R, R, R) and scales (B + M, 3) where each of the B scans,
     with probability ``p``, is replaced by its crop ``rows`` of ``refit`` (the CADs stay); ``p``
@@ -533,8 +533,7 @@ def train(
             grids, scale, batch = _batch(scans, database, similarity, positives, rows, device, gen,
                                          dedupe=bool(config.bank_every), mined=mined)
             n_scans = batch.proxy.shape[0]
-            if config.refit:
-                grids, scale = refit_scans(grids, scale, refit, rows, rng, config.refit)
+            grids, scale = refit_scans(grids, scale, refit, rows, rng, config.refit)
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
             grids = random_flip(grids, rng, config.flip)
