@@ -54,6 +54,16 @@ def test_label_spelling_fallback(realdata):
     assert map_label("stool", labels) is None
 
 
+def test_category_grades_rank_the_first_right_category_and_its_share_of_the_top_10():
+    from evaluation.realcheck import category_grades
+
+    ranked = ["b"] * 3 + ["a"] + ["b"] * 6 + ["a"] * 2 + ["b"] * 38
+    assert category_grades(ranked, "a") == (4, 0.1)  # the 11th "a" lies beyond the top 10
+    assert category_grades(ranked, "b") == (1, 0.9)
+    assert category_grades(ranked, "c") == (None, 0.0)
+    assert category_grades([], "a") == (None, 0.0)
+
+
 def test_instance_mesh_keeps_only_the_faces_wholly_of_the_instance():
     from evaluation.realcheck import instance_mesh
 
@@ -87,17 +97,17 @@ def test_teacher_finds_a_turned_cad_only_with_the_heading_search(source):
     ranks CAD i first (its own grid is among the turns); with 1 heading the geometry does not."""
     from types import SimpleNamespace
 
-    from evaluation.realcheck import teacher_top5
+    from evaluation.realcheck import teacher_ranking
     from geometry.overlap import turn_grid, turn_scale
 
     occ, scale = _shapes()
     db = [SimpleNamespace(occupancy=occ[:4], scale=scale[:4]), SimpleNamespace(occupancy=occ[4:], scale=scale[4:])]
     q_occ = np.stack([turn_grid(g, 1) for g in occ])
     q_scale = np.stack([turn_scale(s, 1) for s in scale])
-    top4 = teacher_top5(q_occ, q_scale, db, 4, source)
+    top4 = teacher_ranking(q_occ, q_scale, db, 4, source)
     assert [int(t[0]) for t in top4] == list(range(6))
     if source == "geometric":
-        top1 = teacher_top5(q_occ, q_scale, db, 1, source)
+        top1 = teacher_ranking(q_occ, q_scale, db, 1, source)
         assert [int(t[0]) for t in top1] != list(range(6))
 
 
@@ -107,7 +117,7 @@ def test_teacher_on_shells_finds_the_cad_whose_surface_the_scan_saw():
     the CADs' shells the cube scores 1 and ranks first."""
     from types import SimpleNamespace
 
-    from evaluation.realcheck import teacher_top5
+    from evaluation.realcheck import teacher_ranking
     from geometry.overlap import surface_shell
 
     cube = np.zeros((32, 32, 32), dtype=bool)
@@ -118,8 +128,8 @@ def test_teacher_on_shells_finds_the_cad_whose_surface_the_scan_saw():
     scale = np.full((2, 3), 3 ** -0.5, dtype=np.float32)
     db = [SimpleNamespace(occupancy=occ, scale=scale)]
     query = surface_shell(cube[None])
-    assert int(teacher_top5(query, scale[:1], db, 1, "geometric")[0][0]) == 0
-    assert int(teacher_top5(query, scale[:1], db, 1, "geometric", shells=True)[0][0]) == 1
+    assert int(teacher_ranking(query, scale[:1], db, 1, "geometric")[0][0]) == 0
+    assert int(teacher_ranking(query, scale[:1], db, 1, "geometric", shells=True)[0][0]) == 1
 
 
 def test_instance_crops_hold_a_part_of_the_box_crops_points(realdata):
