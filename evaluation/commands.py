@@ -91,6 +91,8 @@ def register(subparsers) -> None:
                    help="candidates re-ranked (default: the service's; 0: the learned embedding alone)")
     r.add_argument("--box-search", type=int, choices=(1, 4), default=1,
                    help="boxes each heading is re-ranked in (default 1: the box as given; 4: also 6%% tighter along X, Z, both)")
+    r.add_argument("--graded-depth", type=int, default=50,
+                   help="ranked CADs per instance behind the graded figures (MRR, category shares; default 50)")
     r.add_argument("--cosine-weight", type=float, default=None,
                    help="share of the cosine in a re-ranked score (default: the service's)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",

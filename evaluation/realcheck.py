@@ -13,8 +13,8 @@ whose synset has no CAD in the database, are listed but not scored. Reported: th
 agreement of the top-1 retrieval with the mapped ScanNet label (and within the top 5), how
 often a real ShapeNet model is retrieved, and pictures (query crop, top-5 CADs). Graded too,
 since 20 scored instances make top-1 agreement a coarse count: the rank of the first CAD of the
-right category within the first ``DEPTH`` (its mean reciprocal, ``category_mrr``) and the share of
-the right category in the top 10 (``category_share_top10``).
+right category within the first ``depth`` (its mean reciprocal, ``category_mrr``) and the share of
+the right category in the top 10 and in the whole depth (``category_share_top10``, ``_depth``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 
 SCENE = "scene0000_00"
 DEPTH = 50
-"""Ranked CADs kept per instance for the graded figures (a rank beyond it counts 0 in the MRR)."""
+"""Ranked CADs kept per instance for the graded figures by default (a rank beyond counts 0 in the MRR)."""
 
 
 def default_realdata() -> Path:
@@ -64,16 +64,18 @@ def map_label(label: str, labels: dict[str, str]) -> str | None:
     return squash.get(label.replace(" ", "").lower())
 
 
-def category_grades(synsets: list[str], synset: str) -> tuple[int | None, float]:
+def category_grades(synsets: list[str], synset: str) -> tuple[int | None, float, float]:
     """Returns the 1-based rank of the first of ``synsets`` (an instance's ranked CAD categories)
-    equal to ``synset`` (None when absent) and the share of ``synset`` in the first 10.
+    equal to ``synset`` (None when absent), and the share of ``synset`` in the first 10 and in all.
 
     >>> category_grades(["a", "b", "b", "a"], "b")
-    (2, 0.5)
+    (2, 0.5, 0.5)
     """
     rank = next((i + 1 for i, s in enumerate(synsets) if s == synset), None)
-    top = synsets[:10]
-    return rank, (sum(s == synset for s in top) / len(top)) if top else 0.0
+
+    def share(top):
+        return (sum(s == synset for s in top) / len(top)) if top else 0.0
+    return rank, share(synsets[:10]), share(synsets)
 
 
 @dataclass
@@ -132,8 +134,8 @@ def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tu
 
 
 def teacher_ranking(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headings: int, source: str,
-                    proxy_cache: Path | None = None, shells: bool = False) -> list[np.ndarray]:
-    """Returns each query's ``DEPTH`` best CAD rows, best first (over ``databases`` in order) by the brute-force proxy,
+                    proxy_cache: Path | None = None, shells: bool = False, depth: int = DEPTH) -> list[np.ndarray]:
+    """Returns each query's ``depth`` best CAD rows, best first (over ``databases`` in order) by the brute-force proxy,
     the student's teacher: its best score over ``headings`` quarter turns. A real crop has no
     observed-space mask, so all of its grid counts as observed (F_geo then also penalises CAD
     surface where the scan saw nothing). ``shells``: F_geo compares with the CADs' surface
@@ -161,14 +163,14 @@ def teacher_ranking(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, hea
         scales = np.stack([turn_scale(s, k) for s in q_scale]).astype(np.float32)
         geo, percep, _, _ = query_components(grids, np.ones_like(grids), scales, occ, scale, cad_desc, config)
         best = np.maximum(best, combine({"geometric": geo, "perceptual": percep}, config, source))
-    return [row for row in np.argsort(-best, axis=1, kind="stable")[:, :DEPTH]]
+    return [row for row in np.argsort(-best, axis=1, kind="stable")[:, :depth]]
 
 
 def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
-              teacher_shells: bool = False) -> dict:
+              teacher_shells: bool = False, depth: int = DEPTH) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -203,22 +205,22 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
     if teacher is not None:
-        ranked = teacher_ranking(q_occ, q_scale, [main, real], headings, teacher, proxy_cache, teacher_shells)
+        ranked = teacher_ranking(q_occ, q_scale, [main, real], headings, teacher, proxy_cache, teacher_shells, depth)
     else:
         cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
         index = database_index(ids, cats, occ, scale, cad_emb)
-        ranked = [r.rows[:DEPTH] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, DEPTH,
+        ranked = [r.rows[:depth] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, depth,
                                                    heading_by=heading_by, box_search=box_search,
                                                    cosine_weight=cosine_weight)]
     top5 = [r[:5] for r in ranked]
     rows = []
     for i, q in enumerate(queries):
-        rank, share = category_grades([str(cats[j]) for j in ranked[i]], q.synset)
+        rank, share, share_all = category_grades([str(cats[j]) for j in ranked[i]], q.synset)
         rows.append({
             "object_id": q.object_id, "label": q.label, "synset": q.synset,
             "scored": q in scored, "points": q.points,
             "top5": [ids[j] for j in top5[i]], "top5_synsets": [str(cats[j]) for j in top5[i]],
-            "category_rank": rank, "top10_category_share": share,
+            "category_rank": rank, "top10_category_share": share, "depth_category_share": share_all,
         })
     hits1 = [r["top5_synsets"][0] == r["synset"] for r in rows if r["scored"]]
     hits5 = [r["synset"] in r["top5_synsets"] for r in rows if r["scored"]]
@@ -232,10 +234,12 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
-        "graded_depth": DEPTH,
+        "graded_depth": depth,
         "category_mrr": float(np.mean([1.0 / r["category_rank"] if r["category_rank"] else 0.0
                                        for r in rows if r["scored"]])) if hits1 else None,
         "category_share_top10": float(np.mean([r["top10_category_share"] for r in rows if r["scored"]]))
+        if hits1 else None,
+        "category_share_depth": float(np.mean([r["depth_category_share"] for r in rows if r["scored"]]))
         if hits1 else None,
         "queries_with_a_real_shapenet_model_in_top5": int(real_hits),
         "instances": rows,
@@ -289,7 +293,7 @@ def run_cli(args) -> int:
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
                        box_search=args.box_search, cosine_weight=args.cosine_weight,
                        crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
-                       teacher_shells=args.teacher_shells)
+                       teacher_shells=args.teacher_shells, depth=args.graded_depth)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -58,10 +58,10 @@ def test_category_grades_rank_the_first_right_category_and_its_share_of_the_top_
     from evaluation.realcheck import category_grades
 
     ranked = ["b"] * 3 + ["a"] + ["b"] * 6 + ["a"] * 2 + ["b"] * 38
-    assert category_grades(ranked, "a") == (4, 0.1)  # the 11th "a" lies beyond the top 10
-    assert category_grades(ranked, "b") == (1, 0.9)
-    assert category_grades(ranked, "c") == (None, 0.0)
-    assert category_grades([], "a") == (None, 0.0)
+    assert category_grades(ranked, "a") == (4, 0.1, 0.06)  # the 11th "a" lies beyond the top 10
+    assert category_grades(ranked, "b") == (1, 0.9, 0.94)
+    assert category_grades(ranked, "c") == (None, 0.0, 0.0)
+    assert category_grades([], "a") == (None, 0.0, 0.0)
 
 
 def test_instance_mesh_keeps_only_the_faces_wholly_of_the_instance():
