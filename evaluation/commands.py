@@ -40,6 +40,9 @@ def register(subparsers) -> None:
                    help="expected box kind (checked against the scans' manifest.json)")
     p.add_argument("--methods", type=_methods, help="methods to run (comma/space separated); default: all")
     p.add_argument("--json", type=Path, required=True, help="output JSON file")
+    p.add_argument("--update", action="store_true",
+                   help="--json is an earlier run on the same benchmark: replace only the methods run now "
+                   "(e.g. the served pipeline's rows after a serving change) and keep the others")
     p.add_argument("--markdown", type=Path, help="output markdown file")
     p.add_argument("--figures", type=Path, help="folder for retrieval pictures (PNG)")
     p.add_argument("--figure-methods", type=_methods, default=["ours", "supervised_triplet"],
@@ -93,6 +96,8 @@ def register(subparsers) -> None:
                    help="boxes each heading is re-ranked in (default 1: the box as given; 4: also 6%% tighter along X, Z, both)")
     r.add_argument("--graded-depth", type=int, default=50,
                    help="ranked CADs per instance behind the graded figures (MRR, category shares; default 50)")
+    r.add_argument("--excess", type=float, default=1.0,
+                   help="re-ranking: weight of the crop's voxels no CAD surface explains in the overlap's union (1: IoU)")
     r.add_argument("--cosine-weight", type=float, default=None,
                    help="share of the cosine in a re-ranked score (default: the service's)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",
@@ -134,10 +139,45 @@ def command_line(args: argparse.Namespace) -> str:
         value = getattr(args, name)
         if value != default:
             parts += [f"--{name.replace('_', '-')}", str(value)]
-    parts += ["--json", str(args.json)]
+    parts += ["--json", str(args.json)] + (["--update"] if getattr(args, "update", False) else [])
     if args.markdown:
         parts += ["--markdown", str(args.markdown)]
     return shlex.join(parts)
+
+
+SAME_BENCHMARK = ("protocol", "boxes", "num_queries", "num_cads", "scans", "cads", "checkpoint", "seed")
+"""Run facts an ``--update`` must share with the run it updates."""
+
+
+def read_earlier_run(path: Path) -> dict:
+    """Returns the run JSON ``--update`` merges into; ``ValueError`` when it is missing or not one."""
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"`--update`: {path} does not exist (run without --update first)") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"`--update`: {path} is not JSON ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("methods"), dict):
+        raise ValueError(f"`--update`: {path} is not a `cadret evaluate` run (no `methods`)")
+    return doc
+
+
+def merge_runs(earlier: dict, now: dict) -> dict:
+    """Returns ``earlier`` with the methods of ``now`` replaced or added (in ``earlier``'s order)
+    and each update's command listed under ``updates``; the other run facts stay ``earlier``'s,
+    whose command trained the rows kept."""
+    from evaluation.report import speed_summary
+
+    differ = [k for k in SAME_BENCHMARK if earlier.get(k) != now.get(k)]
+    if differ:
+        raise ValueError("`--update`: the earlier run differs in " + ", ".join(
+            f"{k} ({earlier.get(k)!r} against {now.get(k)!r})" for k in differ))
+    methods = {**earlier["methods"], **now["methods"]}
+    updates = list(earlier.get("updates", [])) + [{"methods": list(now["methods"]), "command": now["command"]}]
+    facts = {k: v for k, v in earlier.items() if k not in ("methods", "speed", "updates")}
+    return {**facts, "updates": updates, "methods": methods, "speed": speed_summary(methods)}
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
@@ -163,6 +203,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"`--max-queries` must be >= 1, got {args.max_queries}")
     # every check that needs no heavy work comes first
     names = resolve_methods(args.methods, args.checkpoint is not None)
+    earlier = read_earlier_run(args.json) if args.update else None
+    if earlier is not None:  # what needs no loading is compared before any work
+        merge_runs(earlier, {**{k: earlier.get(k) for k in SAME_BENCHMARK}, "scans": str(args.scans),
+                             "cads": str(args.cads), "seed": args.seed, "methods": {}, "command": "",
+                             "checkpoint": None if args.checkpoint is None else str(args.checkpoint)})
     checked = check_inputs(args.cads, args.scans, args.protocol, args.boxes)
     if args.checkpoint is not None:
         check_checkpoint(args.checkpoint, checked.resolution)
@@ -192,6 +237,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         "train_neighbours": args.train_neighbours,
     }
     doc = build_document(results, meta)
+    if earlier is not None:
+        doc = merge_runs(earlier, doc)
     write_text_atomic(args.json, json.dumps(doc, indent=1, sort_keys=False) + "\n")
     if args.markdown:
         write_text_atomic(args.markdown, markdown(doc))

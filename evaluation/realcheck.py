@@ -170,7 +170,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
-              teacher_shells: bool = False, depth: int = DEPTH) -> dict:
+              teacher_shells: bool = False, depth: int = DEPTH, excess: float = 1.0) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -211,7 +211,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         index = database_index(ids, cats, occ, scale, cad_emb)
         ranked = [r.rows[:depth] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, depth,
                                                    heading_by=heading_by, box_search=box_search,
-                                                   cosine_weight=cosine_weight)]
+                                                   cosine_weight=cosine_weight, excess=excess)]
     top5 = [r[:5] for r in ranked]
     rows = []
     for i, q in enumerate(queries):
@@ -230,7 +230,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         **({"teacher_shells": teacher_shells} if teacher else {}),
         "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
         **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
-                               "cosine_weight": cosine_weight}),
+                               "cosine_weight": cosine_weight, "excess": excess}),
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -293,7 +293,7 @@ def run_cli(args) -> int:
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
                        box_search=args.box_search, cosine_weight=args.cosine_weight,
                        crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
-                       teacher_shells=args.teacher_shells, depth=args.graded_depth)
+                       teacher_shells=args.teacher_shells, depth=args.graded_depth, excess=args.excess)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -118,10 +118,11 @@ def _intersections(q: np.ndarray, c: np.ndarray) -> np.ndarray:
 
 
 def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
-                   cad_counts: np.ndarray | None = None) -> np.ndarray:
+                   cad_counts: np.ndarray | None = None, excess: float = 1.0) -> np.ndarray:
     """Returns (Q, C) overlap scores in [0, 1] of packed query grids (Q, B) and CAD grids (C, B).
 
-    ``iou``: |q & c| / |q | c|; ``coverage``: |q & c| / |q|, the share of the query that the
+    ``iou``: |q & c| / (|c| + excess |q - c|), with ``excess`` 1 the IoU |q & c| / |q | c|; below 1
+    the query voxels no CAD surface explains (clutter in the box) cost less; ``coverage``: |q & c| / |q|, the share of the query that the
     CAD explains (blind to CAD voxels the scan does not show); ``tolerant`` (32^3 only):
     (|q & D(c)| + |D(q) & c|) / (|q| + |c|) with D the one-voxel dilation, the share of each
     surface within one voxel of the other, so a box a voxel off does not zero the overlap of
@@ -140,6 +141,8 @@ def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
     if kind == "coverage":
         return inter / np.maximum(nq, 1)
     nc = (popcounts(cads) if cad_counts is None else np.asarray(cad_counts))[None, :]
+    if excess != 1.0:
+        return inter / np.maximum(nc + excess * (nq - inter), 1)
     return inter / np.maximum(nq + nc - inter, 1)
 
 

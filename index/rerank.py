@@ -68,6 +68,7 @@ class Ranking:
     cosine_weight: float = COSINE_WEIGHT
     heading_by: str = "score"  # "score": each CAD's heading by its re-rank score; "cosine": by cosine
     box_scales: tuple[tuple[float, float, float], ...] = BOX_SCALES  # re-ranked boxes per heading
+    excess: float = 1.0  # weight of query voxels no CAD surface explains in the "iou" union
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,8 @@ def geometry_scores(index, rows: np.ndarray, grids: np.ndarray, scales: np.ndarr
     if PREFETCH:
         prefetch_rows(index.grids, rows)
     queries = pack_grids(surface_shell(grids))
-    overlap = packed_overlap(queries, index.grids[rows], ranking.overlap, index.grid_counts[rows])
+    overlap = packed_overlap(queries, index.grids[rows], ranking.overlap, index.grid_counts[rows],
+                             excess=ranking.excess)
     return overlap * scale_agreement(scales, index.scales[rows], ranking.scale_tau)
 
 

@@ -71,3 +71,48 @@ def test_missing_scans_folder(tmp_path, capsys):
     code, err = _run(capsys, "--cads", tmp_path, "--scans", tmp_path / "nope", "--methods", "random",
                      "--json", tmp_path / "o.json")
     assert code == 2 and "is not a folder" in err
+
+
+def test_update_replaces_only_the_methods_run_now(tiny_benchmark, tmp_path, capsys):
+    """`--update` re-runs some methods into an earlier run's JSON: those rows are the new run's,
+    the others stay as they were, and the update's command is listed."""
+    import json
+
+    cads, scans = tiny_benchmark
+    out = tmp_path / "run.json"
+    common = ["--cads", cads, "--scans", scans, "--cache", tmp_path / "cache", "--json", out]
+    assert _run(capsys, *common, "--methods", "random,d2")[0] == 0
+    fresh = json.loads(out.read_text())
+    old = json.loads(out.read_text())
+    for name in ("random", "d2"):  # stand-ins for rows an earlier code version wrote
+        old["methods"][name]["metrics"]["top1"] = -1.0
+    out.write_text(json.dumps(old))
+    assert _run(capsys, *common, "--methods", "d2", "--update")[0] == 0
+    merged = json.loads(out.read_text())
+    assert list(merged["methods"]) == ["random", "d2"]
+    assert merged["methods"]["random"]["metrics"]["top1"] == -1.0
+    assert merged["methods"]["d2"]["metrics"] == fresh["methods"]["d2"]["metrics"]
+    assert merged["command"] == fresh["command"]
+    assert [u["methods"] for u in merged["updates"]] == [["d2"]] and "--update" in merged["updates"][0]["command"]
+
+
+@pytest.mark.parametrize("earlier, message", [
+    (None, "does not exist"),
+    ("not json", "is not JSON"),
+    ({"num_queries": 1, "methods": {}}, "differs in num_queries"),
+    ({"scans": "/elsewhere", "methods": {}}, "differs in"),
+])
+def test_update_refuses_a_run_of_another_benchmark(tiny_benchmark, tmp_path, capsys, earlier, message):
+    import json
+
+    cads, scans = tiny_benchmark
+    out = tmp_path / "run.json"
+    if earlier is not None:
+        out.write_text(earlier if isinstance(earlier, str) else json.dumps(earlier))
+    before = out.read_bytes() if out.exists() else None
+    code, err = _run(capsys, "--cads", cads, "--scans", scans, "--cache", tmp_path / "cache", "--json", out,
+                     "--methods", "random", "--update")
+    assert code == 2 and message in err
+    assert (out.read_bytes() if out.exists() else None) == before
+    if isinstance(earlier, dict) and "scans" in earlier:
+        assert "scans" in err and not (tmp_path / "cache").exists()  # refused before any work

@@ -57,6 +57,24 @@ def test_packed_overlap_matches_bool_reference():
         packed_overlap(pq, pc, "chamfer")
 
 
+def test_the_excess_weight_discounts_the_query_voxels_no_cad_explains():
+    """A CAD's surface plus clutter as the query: the IoU falls with the clutter; with ``excess`` 0
+    the CAD itself scores 1, and a CAD that explains the clutter instead scores below it."""
+    r = np.arange(32)
+    x, y, z = np.meshgrid(r, r, r, indexing="ij")
+    cad = (x == 4) & (y < 20)  # a plate
+    other = (z == 30) & (y < 20)  # where the clutter lies
+    query = cad | (z == 30) & (y < 10)  # the plate seen, and half of the other plate as clutter
+    pq, pc = pack_grids(query[None]), pack_grids(np.stack([cad, other]))
+    n_q, n_c, n_o = query.sum(), cad.sum(), other.sum()
+    inter_o = (query & other).sum()
+    np.testing.assert_allclose(packed_overlap(pq, pc, "iou", excess=0.0)[0], [1.0, inter_o / n_o])
+    np.testing.assert_allclose(packed_overlap(pq, pc, "iou", excess=0.5)[0],
+                               [n_c / (n_c + 0.5 * (n_q - n_c)), inter_o / (n_o + 0.5 * (n_q - inter_o))])
+    np.testing.assert_allclose(packed_overlap(pq, pc, "iou", excess=1.0)[0],
+                               [n_c / n_q, inter_o / (n_q + n_o - inter_o)])
+
+
 def test_scale_agreement():
     s = np.array([[0.6, 0.64, 0.48]]) / np.linalg.norm([0.6, 0.64, 0.48])
     other = np.array([[1.0, 0.0, 0.0], s[0]])
