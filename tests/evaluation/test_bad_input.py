@@ -99,7 +99,7 @@ def test_update_replaces_only_the_methods_run_now(tiny_benchmark, tmp_path, caps
 @pytest.mark.parametrize("earlier, message", [
     (None, "does not exist"),
     ("not json", "is not JSON"),
-    ({"num_queries": 1, "methods": {}}, "differs in num_queries"),
+    ({"num_queries": 1, "methods": {}, "same_inputs": True}, "num_queries (1 against 24)"),
     ({"scans": "/elsewhere", "methods": {}}, "differs in"),
 ])
 def test_update_refuses_a_run_of_another_benchmark(tiny_benchmark, tmp_path, capsys, earlier, message):
@@ -107,6 +107,8 @@ def test_update_refuses_a_run_of_another_benchmark(tiny_benchmark, tmp_path, cap
 
     cads, scans = tiny_benchmark
     out = tmp_path / "run.json"
+    if isinstance(earlier, dict) and earlier.pop("same_inputs", False):  # only the loaded benchmark differs
+        earlier.update(scans=str(scans), cads=str(cads), checkpoint=None, seed=0)
     if earlier is not None:
         out.write_text(earlier if isinstance(earlier, str) else json.dumps(earlier))
     before = out.read_bytes() if out.exists() else None
