@@ -116,5 +116,5 @@ def test_update_refuses_a_run_of_another_benchmark(tiny_benchmark, tmp_path, cap
                      "--methods", "random", "--update")
     assert code == 2 and message in err
     assert (out.read_bytes() if out.exists() else None) == before
-    if isinstance(earlier, dict) and "scans" in earlier:
+    if message == "differs in":  # the scans differ
         assert "scans" in err and not (tmp_path / "cache").exists()  # refused before any work
