@@ -89,7 +89,7 @@ def main() -> int:
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
     from geometry.overlap import turn_grid, turn_scale
-    from index.rerank import BOX_SCALES, BOX_SEARCH, HEADING_TURNS, Ranking, rank_candidates
+    from index.rerank import BOX_SCALES, BOX_SEARCH, EXCESS, HEADING_TURNS, Ranking, rank_candidates
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
@@ -136,7 +136,7 @@ def main() -> int:
         return np.argsort(-(iou * np.exp(-d / tau**2)), axis=1, kind="stable")[:, :n]
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
-                 extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=1.0):
+                 extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS):
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
@@ -182,7 +182,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)}{f' excess {excess}' if excess != 1.0 else ''}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)}excess {excess}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -221,7 +221,7 @@ def main() -> int:
         "box-search": [served, dict(served, boxes=BOX_SEARCH[4])],
         "shift": [dict(served, shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]),
                   dict(served, boxes=BOX_SEARCH[4], shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])],
-        "excess": [served] + [dict(served, excess=w) for w in (0.5, 0.25)],
+        "excess": [dict(served, excess=w) for w in (1.0, 0.75, 0.5, 0.35, 0.25, 0.0)],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),

@@ -96,8 +96,9 @@ def register(subparsers) -> None:
                    help="boxes each heading is re-ranked in (default 1: the box as given; 4: also 6%% tighter along X, Z, both)")
     r.add_argument("--graded-depth", type=int, default=50,
                    help="ranked CADs per instance behind the graded figures (MRR, category shares; default 50)")
-    r.add_argument("--excess", type=float, default=1.0,
-                   help="re-ranking: weight of the crop's voxels no CAD surface explains in the overlap's union (1: IoU)")
+    r.add_argument("--excess", type=float, default=None,
+                   help="re-ranking: weight of the crop's voxels no CAD surface explains in the overlap's union "
+                   "(default: the service's; 1: the IoU)")
     r.add_argument("--cosine-weight", type=float, default=None,
                    help="share of the cosine in a re-ranked score (default: the service's)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",

@@ -170,7 +170,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
-              teacher_shells: bool = False, depth: int = DEPTH, excess: float = 1.0) -> dict:
+              teacher_shells: bool = False, depth: int = DEPTH, excess: float | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -180,12 +180,13 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
     ``scene_queries``'."""
     from evaluation.baselines.rerank import database_index, ranked_rows
-    from index.rerank import RERANK
+    from index.rerank import EXCESS, RERANK
     from model.checkpoint import load_checkpoint
     from model.data import load_cad_database
     from model.encoder import embed_numpy
 
     rerank = RERANK if rerank is None else rerank
+    excess = EXCESS if excess is None else excess
     if not (realdata / "scannet" / SCENE).is_dir():
         raise ValueError(f"real data missing: {realdata / 'scannet' / SCENE}")
     if (checkpoint is None) == (teacher is None):

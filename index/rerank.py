@@ -34,6 +34,11 @@ OVERLAP_KIND = "iou"
 SCALE_TAU = 0.2
 """Width of the box-proportion agreement ``exp(-||s_q - s_c||^2 / tau^2)`` in the re-rank score."""
 
+EXCESS = 0.5
+"""Weight of the query's voxels no CAD surface explains in the re-rank overlap's union
+(``geometry.overlap.packed_overlap``): clutter in a box costs half of what a missing CAD surface
+costs (docs/EXPERIMENTS.md, "excess weight"); 1 is the plain IoU."""
+
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
 
@@ -68,7 +73,7 @@ class Ranking:
     cosine_weight: float = COSINE_WEIGHT
     heading_by: str = "score"  # "score": each CAD's heading by its re-rank score; "cosine": by cosine
     box_scales: tuple[tuple[float, float, float], ...] = BOX_SCALES  # re-ranked boxes per heading
-    excess: float = 1.0  # weight of query voxels no CAD surface explains in the "iou" union
+    excess: float = EXCESS  # weight of query voxels no CAD surface explains in the "iou" union
 
 
 @dataclass(frozen=True)
