@@ -37,7 +37,7 @@ SCALE_TAU = 0.2
 EXCESS = 0.5
 """Weight of the query's voxels no CAD surface explains in the re-rank overlap's union
 (``geometry.overlap.packed_overlap``): clutter in a box costs half of what a missing CAD surface
-costs (docs/EXPERIMENTS.md, "excess weight"); 1 is the plain IoU."""
+costs (docs/EXPERIMENTS.md, "Clutter at half weight"); 1 is the plain IoU."""
 
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""

@@ -36,7 +36,14 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
     """Yields per query its ``index.rerank.Ranked`` and its embeddings under each heading: the
     served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time."""
     from geometry.overlap import turn_grid, turn_scale
-    from index.rerank import BOX_SEARCH, COSINE_WEIGHT, EXCESS, HEADING_TURNS, Ranking, rank_candidates
+    from index.rerank import (
+        BOX_SEARCH,
+        COSINE_WEIGHT,
+        EXCESS,
+        HEADING_TURNS,
+        Ranking,
+        rank_candidates,
+    )
     from model.encoder import embed_numpy
 
     turns = HEADING_TURNS[headings]
