@@ -135,8 +135,8 @@ def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tu
 
 def teacher_ranking(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, headings: int, source: str,
                     proxy_cache: Path | None = None, shells: bool = False, depth: int = DEPTH) -> list[np.ndarray]:
-    """Returns each query's ``depth`` best CAD rows, best first (over ``databases`` in order) by the brute-force proxy,
-    the student's teacher: its best score over ``headings`` quarter turns. A real crop has no
+    """Returns each query's ``depth`` best CAD rows, best first (over ``databases`` in order) by
+    the brute-force proxy, the student's teacher: its best score over ``headings`` quarter turns. A real crop has no
     observed-space mask, so all of its grid counts as observed (F_geo then also penalises CAD
     surface where the scan saw nothing). ``shells``: F_geo compares with the CADs' surface
     shells, not their solids (what the mask would have cut away is mostly their inside)."""
@@ -187,6 +187,8 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
 
     rerank = RERANK if rerank is None else rerank
     excess = EXCESS if excess is None else excess
+    if depth < 5:
+        raise ValueError(f"`graded_depth` must be >= 5 (the top 5 is reported), got {depth}")
     if not (realdata / "scannet" / SCENE).is_dir():
         raise ValueError(f"real data missing: {realdata / 'scannet' / SCENE}")
     if (checkpoint is None) == (teacher is None):
@@ -223,8 +225,9 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
             "top5": [ids[j] for j in top5[i]], "top5_synsets": [str(cats[j]) for j in top5[i]],
             "category_rank": rank, "top10_category_share": share, "depth_category_share": share_all,
         })
-    hits1 = [r["top5_synsets"][0] == r["synset"] for r in rows if r["scored"]]
-    hits5 = [r["synset"] in r["top5_synsets"] for r in rows if r["scored"]]
+    graded = [r for r in rows if r["scored"]]
+    hits1 = [r["top5_synsets"][0] == r["synset"] for r in graded]
+    hits5 = [r["synset"] in r["top5_synsets"] for r in graded]
     real_hits = sum(any(t.startswith("real:") for t in r["top5"]) for r in rows)
     report = {
         **facts, "checkpoint": None if checkpoint is None else str(checkpoint), "teacher": teacher,
@@ -237,11 +240,9 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
         "graded_depth": depth,
         "category_mrr": float(np.mean([1.0 / r["category_rank"] if r["category_rank"] else 0.0
-                                       for r in rows if r["scored"]])) if hits1 else None,
-        "category_share_top10": float(np.mean([r["top10_category_share"] for r in rows if r["scored"]]))
-        if hits1 else None,
-        "category_share_depth": float(np.mean([r["depth_category_share"] for r in rows if r["scored"]]))
-        if hits1 else None,
+                                       for r in graded])) if graded else None,
+        "category_share_top10": float(np.mean([r["top10_category_share"] for r in graded])) if graded else None,
+        "category_share_depth": float(np.mean([r["depth_category_share"] for r in graded])) if graded else None,
         "queries_with_a_real_shapenet_model_in_top5": int(real_hits),
         "instances": rows,
     }

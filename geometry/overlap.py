@@ -130,6 +130,8 @@ def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
     """
     if kind not in OVERLAP_KINDS:
         raise ValueError(f"`kind` must be one of {OVERLAP_KINDS}, got {kind!r}")
+    if not 0.0 <= excess <= 1.0:  # a share of the IoU's weight; below 0 the score would leave [0, 1]
+        raise ValueError(f"`excess` must be in [0, 1], got {excess}")
     q, c = _words(queries), _words(cads)
     nq = np.bitwise_count(q).sum(axis=-1, dtype=np.int64)[:, None]  # (Q, 1)
     if kind == "tolerant":

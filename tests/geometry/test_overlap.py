@@ -73,6 +73,8 @@ def test_the_excess_weight_discounts_the_query_voxels_no_cad_explains():
                                [n_c / (n_c + 0.5 * (n_q - n_c)), inter_o / (n_o + 0.5 * (n_q - inter_o))])
     np.testing.assert_allclose(packed_overlap(pq, pc, "iou", excess=1.0)[0],
                                [n_c / n_q, inter_o / (n_q + n_o - inter_o)])
+    with pytest.raises(ValueError, match="excess"):
+        packed_overlap(pq, pc, "iou", excess=-0.5)
 
 
 def test_scale_agreement():
