@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -33,7 +34,7 @@ def instance_figures(report: dict) -> dict[int, np.ndarray]:
 
 def arm_matrix(paths: list[str]) -> tuple[list[int], np.ndarray]:
     """Returns the instance ids and the (instances, figures) means over an arm's reports."""
-    per = [instance_figures(json.load(open(p, encoding="utf-8"))) for p in paths]
+    per = [instance_figures(json.loads(Path(p).read_text(encoding="utf-8"))) for p in paths]
     ids = sorted(per[0])
     if any(sorted(p) != ids for p in per):
         raise SystemExit("the reports of an arm score different instances")
