@@ -17,8 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-FIGURES = ("top1", "top5", "mrr", "share10")
-
 
 def instance_figures(report: dict) -> dict[int, np.ndarray]:
     """Returns ``object_id -> (top1, top5, reciprocal rank, top-10 share)`` of a report's scored instances."""

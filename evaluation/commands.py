@@ -149,6 +149,17 @@ def command_line(args: argparse.Namespace) -> str:
 SAME_BENCHMARK = ("protocol", "boxes", "num_queries", "num_cads", "scans", "cads", "checkpoint", "seed")
 """Run facts an ``--update`` must share with the run it updates."""
 
+SAME_INPUTS = ("scans", "cads", "checkpoint", "seed")
+"""The part of them known from the arguments alone, compared before any work."""
+
+
+def check_same_benchmark(earlier: dict, now: dict, keys: tuple[str, ...] = SAME_BENCHMARK) -> None:
+    """Raises ``ValueError`` naming each of ``keys`` in which the two runs' facts differ."""
+    differ = [k for k in keys if earlier.get(k) != now.get(k)]
+    if differ:
+        raise ValueError("`--update`: the earlier run differs in " + ", ".join(
+            f"{k} ({earlier.get(k)!r} against {now.get(k)!r})" for k in differ))
+
 
 def read_earlier_run(path: Path) -> dict:
     """Returns the run JSON ``--update`` merges into; ``ValueError`` when it is missing or not one."""
@@ -171,10 +182,7 @@ def merge_runs(earlier: dict, now: dict) -> dict:
     whose command trained the rows kept."""
     from evaluation.report import speed_summary
 
-    differ = [k for k in SAME_BENCHMARK if earlier.get(k) != now.get(k)]
-    if differ:
-        raise ValueError("`--update`: the earlier run differs in " + ", ".join(
-            f"{k} ({earlier.get(k)!r} against {now.get(k)!r})" for k in differ))
+    check_same_benchmark(earlier, now)
     methods = {**earlier["methods"], **now["methods"]}
     updates = list(earlier.get("updates", [])) + [{"methods": list(now["methods"]), "command": now["command"]}]
     facts = {k: v for k, v in earlier.items() if k not in ("methods", "speed", "updates")}
@@ -205,10 +213,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     # every check that needs no heavy work comes first
     names = resolve_methods(args.methods, args.checkpoint is not None)
     earlier = read_earlier_run(args.json) if args.update else None
-    if earlier is not None:  # what needs no loading is compared before any work
-        merge_runs(earlier, {**{k: earlier.get(k) for k in SAME_BENCHMARK}, "scans": str(args.scans),
-                             "cads": str(args.cads), "seed": args.seed, "methods": {}, "command": "",
-                             "checkpoint": None if args.checkpoint is None else str(args.checkpoint)})
+    if earlier is not None:
+        check_same_benchmark(earlier, {"scans": str(args.scans), "cads": str(args.cads), "seed": args.seed,
+                                       "checkpoint": None if args.checkpoint is None else str(args.checkpoint)},
+                             SAME_INPUTS)
     checked = check_inputs(args.cads, args.scans, args.protocol, args.boxes)
     if args.checkpoint is not None:
         check_checkpoint(args.checkpoint, checked.resolution)
