@@ -86,6 +86,9 @@ def register(subparsers) -> None:
     t.add_argument("--refit", type=float, default=0.0,
                    help="probability per training scan of reading it in its --refit-scans box, with the proxy "
                    "of its own box (0: off)")
+    t.add_argument("--views", type=float, default=0.0,
+                   help="weight of the self-supervised term where partial views of the batch's CADs pick their "
+                   "own CAD (0: off)")
     t.set_defaults(func=run_train)
 
 
@@ -181,7 +184,7 @@ def run_train(args) -> int:
         bank_every=args.bank_every, bank_samples=args.bank_samples, mine=args.mine,
         mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
-        target_temperature=args.target_temperature, ema=args.ema, refit=args.refit,
+        target_temperature=args.target_temperature, ema=args.ema, refit=args.refit, views=args.views,
     )
     if args.refit and args.refit_scans is None:
         raise SystemExit("cadret train: --refit needs --refit-scans DIR")

@@ -77,6 +77,10 @@ class TrainConfig:
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
             (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
             (not adopted: EXPERIMENTS.md).
+        views: > 0: the weight of a self-supervised term (``view_loss``): up to B / 2 of the batch's
+            CADs also enter as one of their scan-like partial views (``geometry.visibility``), each
+            asked to pick its own CAD among the batch's, so a CAD seen in part embeds near the
+            whole; 0: off.
     """
 
     batch_size: int = 64
@@ -106,6 +110,7 @@ class TrainConfig:
     mine_every: int = 20
     ema: float = 0.0
     refit: float = 0.0
+    views: float = 0.0
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
@@ -124,6 +129,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
         if not (isinstance(self.ema, int | float) and not isinstance(self.ema, bool) and 0.0 <= self.ema < 1.0):
             raise ValueError(f"TrainConfig.ema must be a decay in [0, 1), got {self.ema!r}")
+        if not (isinstance(self.views, int | float) and not isinstance(self.views, bool)
+                and math.isfinite(self.views) and self.views >= 0.0):
+            raise ValueError(f"TrainConfig.views must be a weight >= 0, got {self.views!r}")
         for name in ("sigma", "lr", "temperature", "target_temperature"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -267,6 +275,32 @@ def refit_scans(grids: torch.Tensor, scale: torch.Tensor, refit: TrainingScans |
     return grids, scale
 
 
+def database_views(database: CadDatabase) -> np.ndarray:
+    """Returns (C, V, R^3 / 8) uint8: every CAD's partial views (``geometry.visibility.partial_views``
+    of its surface shell), bit-packed."""
+    from geometry.overlap import surface_shell
+    from geometry.visibility import partial_views
+
+    return np.stack([np.packbits(partial_views(s).reshape(-1, s.size), axis=1)
+                     for s in surface_shell(database.occupancy)])
+
+
+def view_rows(views: np.ndarray, cads: np.ndarray, rng: np.random.Generator, most: int) -> tuple[np.ndarray, np.ndarray]:
+    """Returns the positions (n,) in ``cads`` of up to ``most`` of the batch's CADs drawn without
+    replacement, and their grids (n, R, R, R) bool, one random view of each."""
+    pos = np.sort(rng.choice(len(cads), size=min(most, len(cads)), replace=False))
+    pick = rng.integers(0, views.shape[1], size=len(pos))
+    r = round((views.shape[2] * 8) ** (1 / 3))
+    grids = np.unpackbits(views[cads[pos], pick], axis=1)[:, : r**3].reshape(len(pos), r, r, r).astype(bool)
+    return pos, grids
+
+
+def view_loss(view_emb: torch.Tensor, cad_emb: torch.Tensor, positions: torch.Tensor, temperature: float) -> torch.Tensor:
+    """The mean cross-entropy of each view's softmax over the batch's CADs (cosine / temperature)
+    against its own CAD at ``positions``."""
+    return torch.nn.functional.cross_entropy(view_emb @ cad_emb.T / temperature, positions)
+
+
 def _check_training_scans(scans: object) -> TrainingScans:
     # exactly TrainingScans: a subclass or any other container could carry associations
     if type(scans) is not TrainingScans:
@@ -315,15 +349,22 @@ def _against_bank(cad_emb: torch.Tensor, batch: Batch, bank: torch.Tensor,
 
 def _train_step(encoder: Encoder, optimizer: torch.optim.Optimizer, objective: Objective,
                 grids: torch.Tensor, scale: torch.Tensor, batch: Batch, step: int,
-                bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None) -> float:
-    """Runs one optimiser step on a batch (scans and CADs in one siamese forward pass); returns
-    the loss. With a ``bank``, the scans are scored against every CAD (``_against_bank``)."""
-    emb = encoder(grids, scale)  # (B + M, E)
+                bank: torch.Tensor | None = None, proxy_rows: torch.Tensor | None = None,
+                views: tuple[torch.Tensor, float, float] | None = None) -> float:
+    """Runs one optimiser step on a batch (scans, CADs and any CAD views in one siamese forward
+    pass); returns the loss. With a ``bank``, the scans are scored against every CAD
+    (``_against_bank``); ``views`` (positions (n,) of the last n grids' CADs, weight,
+    temperature) adds ``view_loss``."""
+    emb = encoder(grids, scale)  # (B + M [+ n], E)
     b = batch.proxy.shape[0]
-    scan_emb, cad_emb = emb[:b], emb[b:]
+    m = len(batch.cad_rows)
+    scan_emb, cad_emb = emb[:b], emb[b:b + m]
     if bank is not None:
         cad_emb, batch = _against_bank(cad_emb, batch, bank, proxy_rows)
     loss = objective.loss(scan_emb, cad_emb, batch)
+    if views is not None:
+        positions, weight, temperature = views
+        loss = loss + weight * view_loss(emb[b + m:], emb[b:b + m], positions, temperature)
     if not torch.isfinite(loss):
         raise FloatingPointError(f"training loss became {loss.item()} at step {step}")
     optimizer.zero_grad(set_to_none=True)
@@ -432,6 +473,8 @@ def train(
         raise ValueError(f"{len(scans)} training scans are fewer than batch_size {config.batch_size}")
     if (config.neighbours > 0 or config.mine > 0) and not getattr(objective, "reads_neighbours", False):
         raise ValueError("`neighbours` and `mine` need the top-k, listwise or embedding MSE objective")
+    if config.views and config.bank_every:
+        raise ValueError("`views` works on in-batch targets; it cannot be combined with `bank_every`")
     if config.mine > len(database):
         raise ValueError(f"`mine` ({config.mine}) exceeds the {len(database)} database CADs")
     if resume is not None:
@@ -454,6 +497,7 @@ def train(
     rng = np.random.default_rng(config.seed)
     gen = torch.Generator(device=device).manual_seed(config.seed)
     positives = _positives(similarity, config.neighbours)
+    views = database_views(database) if config.views else None
 
     history: dict[str, list] = {"step": [], "loss": [], "val_epoch": [], "top1": [], "top5": []}
     record: dict = {"train_config": dataclasses.asdict(config), "objective": objective.describe(),
@@ -534,6 +578,13 @@ def train(
                                          dedupe=bool(config.bank_every), mined=mined)
             n_scans = batch.proxy.shape[0]
             grids, scale = refit_scans(grids, scale, refit, rows, rng, config.refit)
+            view_term = None
+            if views is not None:  # after the CADs, so the flip and shift below treat them alike
+                cads = batch.cad_rows.numpy()
+                pos, view_grids = view_rows(views, cads, rng, config.batch_size // 2)
+                grids = torch.cat([grids, torch.from_numpy(view_grids).to(grids.device, grids.dtype)])
+                scale = torch.cat([scale, scale[n_scans + pos]])
+                view_term = (torch.from_numpy(pos).to(device), config.views, getattr(objective, "temperature", 0.05))
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
             grids = random_flip(grids, rng, config.flip)
@@ -544,7 +595,7 @@ def train(
                 for group in optimizer.param_groups:
                     group["lr"] = learning_rate(config, step, total)
             proxy_rows = torch.from_numpy(similarity[rows]).to(device) if bank is not None else None
-            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows)
+            loss = _train_step(encoder, optimizer, objective, grids, scale, batch, step, bank, proxy_rows, view_term)
             step += 1
             if average is not None:
                 ema_update(average, encoder, config.ema, step)

@@ -319,7 +319,8 @@ def _weights(encoder) -> dict:
 @pytest.mark.parametrize("extra", [{}, {"bank_every": 2, "bank_samples": 20, "thin": 0.5},
                                    {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2},
                                    {"objective": "listwise", "neighbours": 2, "mine": 3, "mine_every": 3},
-                                   {"objective": "listwise", "neighbours": 2, "ema": 0.6}])
+                                   {"objective": "listwise", "neighbours": 2, "ema": 0.6},
+                                   {"objective": "listwise", "neighbours": 2, "views": 0.5, "flip": 0.5}])
 def test_resumed_training_continues_exactly(tiny, extra):
     """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
     steps (the stop falls inside the second epoch: the saved batch order is used)."""
@@ -340,6 +341,41 @@ def test_resumed_training_continues_exactly(tiny, extra):
         assert torch.equal(straight.state["cad_bank"], resumed.state["cad_bank"])
     with pytest.raises(ValueError, match="lr"):
         train(scans, db, proxy, dataclasses.replace(cfg, lr=1e-2), progress=False, resume=first.state)
+
+
+def test_views_term_reads_the_batch_cads_own_views_and_scores_their_cross_entropy(tiny):
+    """``view_rows`` gives, for CADs drawn from the batch, exactly one of their partial views
+    (``geometry.visibility.partial_views`` of the shell, unpacked); ``view_loss`` is the mean
+    cross-entropy of cosine / temperature against the own CAD (a numpy reference); training with
+    the term changes the run, off leaves it as it was."""
+    from geometry.overlap import surface_shell
+    from geometry.visibility import partial_views
+    from model.train import database_views, view_loss, view_rows
+
+    _, db, scans, proxy = tiny
+    views = database_views(db)
+    cads = np.array([7, 3, 11, 5, 0])
+    pos, grids = view_rows(views, cads, np.random.default_rng(0), 3)
+    assert len(pos) == 3 == len(set(pos.tolist())) and grids.dtype == bool
+    for p, g in zip(pos, grids, strict=True):
+        own = partial_views(surface_shell(db.occupancy[cads[p]]))
+        assert any(np.array_equal(g, v) for v in own)
+    rng = np.random.default_rng(1)
+    v, c = rng.normal(size=(3, 8)), rng.normal(size=(5, 8))
+    logits = v @ c.T / 0.05
+    want = np.mean([np.log(np.exp(row - row.max()).sum()) + row.max() - row[t] for row, t in zip(logits, pos, strict=True)])
+    got = view_loss(torch.from_numpy(v), torch.from_numpy(c), torch.from_numpy(pos), 0.05)
+    assert math.isclose(float(got), want, rel_tol=1e-9)
+    cfg = TrainConfig(batch_size=4, k=2, epochs=1, num_samples=50, device="cpu", objective="listwise",
+                      neighbours=2, max_steps=2)
+    plain = train(scans, db, proxy, cfg, progress=False)
+    assert train(scans, db, proxy, dataclasses.replace(cfg, views=0.0), progress=False).history["loss"] == plain.history["loss"]
+    with_views = train(scans, db, proxy, dataclasses.replace(cfg, views=0.5), progress=False)
+    assert with_views.history["loss"][0] > plain.history["loss"][0]  # the same first batch plus a positive term
+    with pytest.raises(ValueError, match="views"):
+        TrainConfig(views=-1.0)
+    with pytest.raises(ValueError, match="views"):
+        train(scans, db, proxy, dataclasses.replace(cfg, views=0.5, bank_every=2), progress=False)
 
 
 def test_ema_returns_the_running_then_exponential_average_and_leaves_training_alone(tiny):
