@@ -71,7 +71,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -89,7 +89,7 @@ def main() -> int:
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
     from geometry.overlap import turn_grid, turn_scale
-    from index.rerank import BOX_SCALES, BOX_SEARCH, EXCESS, HEADING_TURNS, Ranking, rank_candidates
+    from index.rerank import BOX_SCALES, BOX_SEARCH, EXCESS, FLOOR_LAYERS, HEADING_TURNS, Ranking, rank_candidates
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
@@ -136,12 +136,14 @@ def main() -> int:
         return np.argsort(-(iou * np.exp(-d / tau**2)), axis=1, kind="stable")[:, :n]
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
-                 extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS):
+                 extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
+                 floor=FLOOR_LAYERS):
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
                           heading_by="cosine" if heading_by == "cosine" else "score",
-                          box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes), excess=excess)
+                          box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes), excess=excess,
+                          floor_layers=floor)
         scores = np.empty((bench.num_queries, bench.num_cads), dtype=np.float32)
         recall = []
         t0 = time.perf_counter()
@@ -182,7 +184,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -222,6 +224,7 @@ def main() -> int:
         "shift": [dict(served, shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)]),
                   dict(served, boxes=BOX_SEARCH[4], shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])],
         "excess": [dict(served, excess=w) for w in (1.0, 0.75, 0.5, 0.35, 0.25, 0.0)],
+        "floor": [dict(served, floor=n) for n in (0, 2, 3, 4)],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),

@@ -99,6 +99,9 @@ def register(subparsers) -> None:
     r.add_argument("--excess", type=float, default=None,
                    help="re-ranking: weight of the crop's voxels no CAD surface explains in the overlap's union "
                    "(default: the service's; 1: the IoU)")
+    r.add_argument("--floor-layers", type=int, default=None,
+                   help="re-ranking: bottom voxel layers the overlap leaves out on both sides (default: the service's; "
+                   "0: every layer)")
     r.add_argument("--cosine-weight", type=float, default=None,
                    help="share of the cosine in a re-ranked score (default: the service's)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",

@@ -170,7 +170,8 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
-              teacher_shells: bool = False, depth: int = DEPTH, excess: float | None = None) -> dict:
+              teacher_shells: bool = False, depth: int = DEPTH, excess: float | None = None,
+              floor_layers: int | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -180,13 +181,16 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
     ``scene_queries``'."""
     from evaluation.baselines.rerank import database_index, ranked_rows
-    from index.rerank import EXCESS, RERANK
+    from index.rerank import EXCESS, FLOOR_LAYERS, RERANK
     from model.checkpoint import load_checkpoint
     from model.data import load_cad_database
     from model.encoder import embed_numpy
 
     rerank = RERANK if rerank is None else rerank
     excess = EXCESS if excess is None else excess
+    floor_layers = FLOOR_LAYERS if floor_layers is None else floor_layers
+    if isinstance(floor_layers, bool) or not isinstance(floor_layers, int) or floor_layers < 0:
+        raise ValueError(f"`floor_layers` must be an int >= 0, got {floor_layers!r}")
     if depth < 5:
         raise ValueError(f"`graded_depth` must be >= 5 (the top 5 is reported), got {depth}")
     if not (realdata / "scannet" / SCENE).is_dir():
@@ -214,7 +218,8 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         index = database_index(ids, cats, occ, scale, cad_emb)
         ranked = [r.rows[:depth] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, depth,
                                                    heading_by=heading_by, box_search=box_search,
-                                                   cosine_weight=cosine_weight, excess=excess)]
+                                                   cosine_weight=cosine_weight, excess=excess,
+                                                   floor_layers=floor_layers)]
     top5 = [r[:5] for r in ranked]
     rows = []
     for i, q in enumerate(queries):
@@ -234,7 +239,8 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         **({"teacher_shells": teacher_shells} if teacher else {}),
         "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
         **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
-                               "cosine_weight": cosine_weight, "excess": excess}),
+                               "cosine_weight": cosine_weight, "excess": excess,
+                               "floor_layers": floor_layers}),
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -295,7 +301,8 @@ def run_cli(args) -> int:
                        headings=args.heading_search, rerank=args.rerank, heading_by=args.heading_by,
                        box_search=args.box_search, cosine_weight=args.cosine_weight,
                        crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
-                       teacher_shells=args.teacher_shells, depth=args.graded_depth, excess=args.excess)
+                       teacher_shells=args.teacher_shells, depth=args.graded_depth, excess=args.excess,
+                       floor_layers=args.floor_layers)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

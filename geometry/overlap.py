@@ -8,6 +8,8 @@ as the crop files store them.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 OVERLAP_KINDS: tuple[str, ...] = ("iou", "coverage", "tolerant")
@@ -76,6 +78,17 @@ def pack_grids(occupancy: np.ndarray) -> np.ndarray:
     """Returns (N, R^3 / 8) uint8: each (R, R, R) bool grid of (N, R, R, R) bit-packed."""
     occ = np.asarray(occupancy, dtype=bool)
     return np.packbits(occ.reshape(len(occ), -1), axis=1)
+
+
+@functools.lru_cache(maxsize=8)
+def floor_mask(resolution: int, layers: int) -> np.ndarray:
+    """Returns (R^3 / 8,) uint8, read-only: the packed mask of every voxel of an (R, R, R) grid
+    but its ``layers`` lowest in Y (the box's up axis)."""
+    keep = np.ones((resolution,) * 3, dtype=bool)
+    keep[:, :layers, :] = False
+    mask = pack_grids(keep[None])[0]
+    mask.flags.writeable = False
+    return mask
 
 
 def _words(packed: np.ndarray) -> np.ndarray:

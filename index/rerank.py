@@ -16,8 +16,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from geometry.overlap import (
+    floor_mask,
     pack_grids,
     packed_overlap,
+    popcounts,
     resize_grid,
     resize_scale,
     scale_agreement,
@@ -38,6 +40,12 @@ EXCESS = 0.5
 """Weight of the query's voxels no CAD surface explains in the re-rank overlap's union
 (``geometry.overlap.packed_overlap``): clutter in a box costs half of what a missing CAD surface
 costs (docs/EXPERIMENTS.md, "Clutter at half weight"); 1 is the plain IoU."""
+
+FLOOR_LAYERS = 3
+"""Bottom voxel layers (Y) left out of the re-rank overlap on both sides: the 2 of the grid's
+padding and the box's lowest. An object on the floor is never scanned from below, and the floor
+fills that layer of every query, where it rewarded the CADs with a closed bottom over the ones
+on legs (docs/EXPERIMENTS.md, "The floor out of the re-rank overlap"); 0 reads every layer."""
 
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
@@ -74,6 +82,7 @@ class Ranking:
     heading_by: str = "score"  # "score": each CAD's heading by its re-rank score; "cosine": by cosine
     box_scales: tuple[tuple[float, float, float], ...] = BOX_SCALES  # re-ranked boxes per heading
     excess: float = EXCESS  # weight of query voxels no CAD surface explains in the "iou" union
+    floor_layers: int = FLOOR_LAYERS  # bottom layers of both grids the overlap does not read
 
 
 @dataclass(frozen=True)
@@ -99,13 +108,18 @@ def geometry_scores(index, rows: np.ndarray, grids: np.ndarray, scales: np.ndarr
                     ranking: Ranking) -> np.ndarray:
     """Returns (H, C) re-rank similarities in [0, 1] of query grids (H, R, R, R) with box
     proportions (H, 3) and the CADs at ``rows`` (C,): the overlap of the query's surface shell
-    with each CAD's (``CadIndex.grids``) times proportion agreement. Surfaces with surfaces: a
-    scan shows a surface, and a CAD's own solid grid as query still scores 1."""
+    with each CAD's (``CadIndex.grids``) above ``ranking.floor_layers`` times proportion
+    agreement. Surfaces with surfaces: a scan shows a surface, and a CAD's own solid grid as
+    query still scores 1."""
     if PREFETCH:
         prefetch_rows(index.grids, rows)
     queries = pack_grids(surface_shell(grids))
-    overlap = packed_overlap(queries, index.grids[rows], ranking.overlap, index.grid_counts[rows],
-                             excess=ranking.excess)
+    cads, counts = index.grids[rows], index.grid_counts[rows]
+    if ranking.floor_layers:
+        keep = floor_mask(grids.shape[-1], ranking.floor_layers)
+        queries, cads = queries & keep, cads & keep
+        counts = popcounts(cads)
+    overlap = packed_overlap(queries, cads, ranking.overlap, counts, excess=ranking.excess)
     return overlap * scale_agreement(scales, index.scales[rows], ranking.scale_tau)
 
 

@@ -464,7 +464,9 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     headings = [q.turned(k) for q in queries for k in turns]  # object-major, H per object
     occ = np.stack([h.occupancy for h in headings])  # (Q H, R, R, R)
     scale = np.stack([h.scale for h in headings]).astype(np.float32)  # (Q H, 3)
-    ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search])
+    # the floor layers sit above the padding the index was built with
+    ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search],
+                      floor_layers=serving.manifest.padding + 1)
     search = SearchParams(serving.index, max(request.top_k, request.rerank), allowed, excluded)
     emb, _, rows = await embed_and_search(serving.encoder, occ, scale, search)
     n = len(turns)

@@ -32,7 +32,8 @@ def database_index(cad_ids, categories, occupancy: np.ndarray, scale: np.ndarray
 
 def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headings: int, rerank: int,
                 top_k: int, batch_size: int = 64, heading_by: str = "score", box_search: int = 1,
-                cosine_weight: float | None = None, excess: float | None = None):
+                cosine_weight: float | None = None, excess: float | None = None,
+                floor_layers: int | None = None):
     """Yields per query its ``index.rerank.Ranked`` and its embeddings under each heading: the
     served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time."""
     from geometry.overlap import turn_grid, turn_scale
@@ -40,6 +41,7 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
         BOX_SEARCH,
         COSINE_WEIGHT,
         EXCESS,
+        FLOOR_LAYERS,
         HEADING_TURNS,
         Ranking,
         rank_candidates,
@@ -49,7 +51,8 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
     turns = HEADING_TURNS[headings]
     ranking = Ranking(top_k=max(top_k, 1), rerank=rerank, heading_by=heading_by, box_scales=BOX_SEARCH[box_search],
                       cosine_weight=COSINE_WEIGHT if cosine_weight is None else cosine_weight,
-                      excess=EXCESS if excess is None else excess)
+                      excess=EXCESS if excess is None else excess,
+                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
     h = len(turns)
     for start in range(0, len(occupancy), batch_size):
         stop = min(start + batch_size, len(occupancy))

@@ -145,3 +145,14 @@ def test_dilation_and_the_tolerant_overlap_against_scipy():
     a, b = pack_grids(shells[:1]), pack_grids(shifted)
     assert packed_overlap(a, a, "tolerant")[0, 0] == pytest.approx(1.0)
     assert packed_overlap(a, b, "iou")[0, 0] < 0.6 < 0.9 < packed_overlap(a, b, "tolerant")[0, 0]
+
+
+def test_the_floor_mask_keeps_every_voxel_above_its_layers():
+    """Unpacked, the mask is False on exactly the ``layers`` lowest Y slices of the grid."""
+    from geometry.overlap import floor_mask
+
+    for r, layers in ((8, 0), (8, 3), (32, 3)):
+        keep = np.unpackbits(floor_mask(r, layers)).reshape(r, r, r).astype(bool)
+        assert not keep[:, :layers, :].any() and keep[:, layers:, :].all()
+    with pytest.raises(ValueError):
+        floor_mask(8, 3)[0] = 0  # shared between calls: read-only

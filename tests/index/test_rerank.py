@@ -64,3 +64,34 @@ def test_box_search_finds_a_cad_seen_in_a_box_too_loose_and_reports_the_box():
     # one box: exactly the ranking without the search
     plain = rank_candidates(index, q, qs, emb, rows, Ranking(3, n, box_scales=((1.0, 1.0, 1.0),)))
     assert np.array_equal(plain.rows, given.rows) and np.allclose(plain.score, given.score)
+
+
+def test_the_floor_layers_are_out_of_the_overlap_on_both_sides():
+    """A table on legs scanned standing on the floor: with the floor layers out, the floor slab
+    costs nothing (the table scores 1); with every layer read it costs the table and it counts
+    for a closed-bottom cabinet of the same box, whose bottom face it matches. The scores are
+    the hand counts above the floor layers."""
+    from geometry.overlap import surface_shell
+    from index.rerank import FLOOR_LAYERS, geometry_scores
+
+    table = np.zeros((32, 32, 32), bool)
+    table[2:30, 26:30, 2:30] = True  # the top
+    for x, z in ((2, 2), (2, 27), (27, 2), (27, 27)):
+        table[x:x + 3, 2:26, z:z + 3] = True  # four legs down to the box bottom
+    cabinet = np.zeros((32, 32, 32), bool)
+    cabinet[2:30, 2:30, 2:30] = True
+    solids = np.stack([table, cabinet])
+    shells = surface_shell(solids)
+    recs = [CadRecord(f"s/m{i}", "s", f"m{i}", "c", "", (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)) for i in range(2)]
+    index = CadIndex(np.eye(2, 16, dtype=np.float32), recs, grids=pack_grids(shells))
+    scan = shells[0].copy()
+    scan[:, 1:3, :] = True  # the floor: the padding's top layer and the box's lowest layer
+    scales = index.scales[:1].astype(np.float32)
+    rows = np.arange(2)
+    floor_out = geometry_scores(index, rows, scan[None], scales, Ranking(2, 2))[0]
+    every = geometry_scores(index, rows, scan[None], scales, Ranking(2, 2, floor_layers=0))[0]
+    assert floor_out[0] > 0.999 and every[0] < 0.8 and every[1] > floor_out[1]
+    q, c = surface_shell(scan[None])[0][:, FLOOR_LAYERS:], shells[:, :, FLOOR_LAYERS:]
+    inter = (q & c).sum(axis=(1, 2, 3))
+    want = inter / (c.sum(axis=(1, 2, 3)) + 0.5 * (q.sum() - inter))
+    np.testing.assert_allclose(floor_out, want)

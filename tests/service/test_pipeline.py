@@ -74,8 +74,9 @@ def _naive_shell(solid):
 def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candidates, top_k):
     """Naive numpy: every candidate's best over the headings of
     (1 - w) overlap(query shell, CAD shell) x scale agreement + w cosine, the overlap
-    |q & c| / (|c| + e |q - c|) (e = 1: the IoU), the cosine from the served encoder."""
-    from index.rerank import COSINE_WEIGHT, EXCESS, SCALE_TAU
+    |q & c| / (|c| + e |q - c|) (e = 1: the IoU) above the floor layers of both shells, the
+    cosine from the served encoder."""
+    from index.rerank import COSINE_WEIGHT, EXCESS, FLOOR_LAYERS, SCALE_TAU
     from model.encoder import embed_numpy
 
     serving = client.app.state.holder.current
@@ -88,6 +89,7 @@ def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candid
         best = (-1.0, 0.0)
         for grid, s_q, e in zip(query_grids, query_scales, emb, strict=True):
             shell, surface = _naive_shell(cad.occupancy), _naive_shell(grid)
+            shell, surface = shell[:, FLOOR_LAYERS:, :], surface[:, FLOOR_LAYERS:, :]  # y is the up axis
             inter = np.logical_and(surface, shell).sum()
             overlap = inter / (shell.sum() + EXCESS * (surface.sum() - inter))
             geometry = overlap * np.exp(-np.sum((s_q - s_c) ** 2) / SCALE_TAU**2)
