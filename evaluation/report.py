@@ -118,7 +118,7 @@ def all_metrics_table(doc: dict) -> list[str]:
     """Returns every metric of every method, with query time and training time."""
     rows = [
         [m["label"] + (f" ({m['proxy']})" if m["group"] != "main" and m["proxy"] else ""), name]
-        + [_fmt(m["metrics"][c]) for c in METRIC_KEYS]
+        + [_fmt(m["metrics"].get(c)) for c in METRIC_KEYS]  # runs older than a metric lack it
         + [f"{m['seconds_per_query'] * 1e3:.2f}", f"{m['train_seconds']:.0f}"]
         for name, m in doc["methods"].items()
     ]

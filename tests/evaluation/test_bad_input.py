@@ -86,8 +86,11 @@ def test_update_replaces_only_the_methods_run_now(tiny_benchmark, tmp_path, caps
     old = json.loads(out.read_text())
     for name in ("random", "d2"):  # stand-ins for rows an earlier code version wrote
         old["methods"][name]["metrics"]["top1"] = -1.0
+    del old["methods"]["random"]["metrics"]["recall100"]  # a metric that code version lacked
     out.write_text(json.dumps(old))
-    assert _run(capsys, *common, "--methods", "d2", "--update")[0] == 0
+    md = tmp_path / "run.md"
+    assert _run(capsys, *common, "--methods", "d2", "--update", "--markdown", md)[0] == 0
+    assert "| random |" in md.read_text()  # the older row is reported, its missing metric as "-"
     merged = json.loads(out.read_text())
     assert list(merged["methods"]) == ["random", "d2"]
     assert merged["methods"]["random"]["metrics"]["top1"] == -1.0
