@@ -8,7 +8,8 @@
 #
 # env: DATA (default /work/data) holds scans_seen, proxy, scans_seen_v9{,_fitc,_pred} (made by the
 # commands at the top of docs/RESULTS.md and docs/EXPERIMENTS.md); SCANS / PROXY override the
-# training set; OUT (default $DATA/ab) gets NAME.ckpt and one text or JSON file per validation.
+# training set; OUT (default $DATA/ab) gets NAME.ckpt and one text or JSON file per validation;
+# FLOOR sets the re-rank overlap's floor layers of every validation (default: the service's).
 # An arm whose checkpoint is complete is not trained again; options after STEPS may repeat
 # earlier ones (`--seed 1`): the last wins.
 set -euo pipefail
@@ -18,6 +19,7 @@ DATA=${DATA:-/work/data}
 DB=${DB:-$HOME/.cache/cadret/default-db-3049-seed0}; VOX=${VOX:-$HOME/.cache/cadret/voxels}
 SCANS=${SCANS:-$DATA/scans_seen}; PROXY=${PROXY:-$DATA/proxy}; OUT=${OUT:-$DATA/ab}
 BIN=${BIN:-.venv/bin}
+FL=(${FLOOR:+--floor-layers "$FLOOR"})
 mkdir -p "$OUT"
 # 15 steps an epoch on 1,703 scans of 64 (more on larger sets): epochs only bound the run
 if [ "$STEPS" -le 150 ]; then EP=(--epochs 10 --val-every 100); else EP=(--epochs $((STEPS / 15)) --val-every 150); fi
@@ -29,10 +31,10 @@ if [ ! -f "$CK/record.json" ] || grep -q '"partial": true' "$CK/record.json"; th
 fi
 export OMP_NUM_THREADS=1 PYTHONPATH=.
 "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DB" --scans "$DATA/scans_seen" --voxel-cache "$VOX" \
-  --threads 1 --variants checkpoint > "$OUT/$NAME.val.txt" 2>&1
+  --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.val.txt" 2>&1
 for set in "" _fitc _pred; do
   "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DB" --scans "$DATA/scans_seen_v9$set" --split train \
-    --voxel-cache "$VOX" --threads 1 --variants checkpoint > "$OUT/$NAME.v9$set.txt" 2>&1
+    --voxel-cache "$VOX" --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.v9$set.txt" 2>&1
 done
-"$BIN/cadret" evaluate-real --checkpoint "$CK" --cads "$DB" --voxel-cache "$VOX" --json "$OUT/$NAME.real.json" > "$OUT/$NAME.real.log" 2>&1
+"$BIN/cadret" evaluate-real --checkpoint "$CK" --cads "$DB" --voxel-cache "$VOX" "${FL[@]}" --json "$OUT/$NAME.real.json" > "$OUT/$NAME.real.log" 2>&1
 echo "$NAME: $(tail -n 1 "$OUT/$NAME.v9.txt")"

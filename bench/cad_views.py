@@ -80,13 +80,14 @@ def embed_all(encoder, occ, scale, views, vscale, qgrids, qscales):
     return whole, vemb, q, {"whole": cw, "views": cv, "max": np.maximum(cw, cv), "mean": (cw + cv) / 2}
 
 
-def served_rows(index, vindex, grids, scales, cos, rerank, geometry):
+def served_rows(index, vindex, grids, scales, cos, rerank, geometry, floor_layers=None):
     """Per query the ranked rows: the ``rerank`` best CADs by the learned score (best heading),
     re-scored as the service does, ``geometry`` "whole" against the CAD, "max" the best of the
     CAD and its views; then the rest by the learned score."""
-    from index.rerank import COSINE_WEIGHT, Ranking, geometry_scores
+    from index.rerank import COSINE_WEIGHT, FLOOR_LAYERS, Ranking, geometry_scores
 
-    ranking = Ranking(top_k=rerank, rerank=rerank)
+    ranking = Ranking(top_k=rerank, rerank=rerank,
+                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
     out = []
     for i in range(len(grids)):
         best = cos[i].max(0)
@@ -103,10 +104,10 @@ def served_rows(index, vindex, grids, scales, cos, rerank, geometry):
 
 def synthetic(args, encoder):
     import torch
+    from rerank_select import val_benchmark
 
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
-    from rerank_select import val_benchmark
 
     torch.set_num_threads(1)
     args.max_queries, args.query_grids = 0, "crops"
@@ -135,7 +136,7 @@ def synthetic(args, encoder):
         line = (f"learned {name:5s}: top1 {ml['top1']:.3f} top5 {ml['top5']:.3f} cat {ml['cat']:.3f} "
                 f"recall@100 {rec[100]:.3f} recall@200 {rec[200]:.3f}")
         for geometry in ("whole", "max") if args.refit else ("whole",):
-            m = metrics(served_rows(index, vindex, grids, scales, cos[name], 200, geometry))
+            m = metrics(served_rows(index, vindex, grids, scales, cos[name], 200, geometry, args.floor_layers))
             line += f" | served (re-rank vs {geometry}) top1 {m['top1']:.3f} top5 {m['top5']:.3f} cat {m['cat']:.3f}"
         print(line, flush=True)
 
@@ -144,43 +145,53 @@ def real(args, checkpoints):
     import torch
 
     from evaluation.baselines.rerank import database_index
-    from evaluation.realcheck import category_grades, default_realdata, scene_queries
+    from evaluation.realcheck import (
+        category_grades,
+        default_realdata,
+        real_database,
+        scene_queries,
+        scored_queries,
+    )
     from model.checkpoint import load_checkpoint
-    from model.data import load_cad_database
 
     torch.set_num_threads(1)
-    main_db = load_cad_database(args.cads, args.voxel_cache, resolution=32)
-    rd = default_realdata()
-    shapenet = load_cad_database(rd / "shapenet-v2", args.voxel_cache, resolution=32)
-    ids = list(main_db.ids) + [f"real:{i}" for i in shapenet.ids]
-    cats = np.concatenate([main_db.categories, shapenet.categories])
-    occ = np.concatenate([main_db.occupancy, shapenet.occupancy])
-    scale = np.concatenate([main_db.scale, shapenet.scale])
+    db = real_database(args.cads, default_realdata(), args.voxel_cache)
+    ids, cats, occ, scale = db.ids, db.categories, db.occupancy, db.scale
     views, vscale = all_views(occ, scale, args)
-    queries, _ = scene_queries(rd, 32, "box")
-    known = set(cats.tolist())
-    scored = [q for q in queries if q.synset in known and q.points > 0]
+    scored = scored_queries(scene_queries(default_realdata(), 32, "box")[0], cats)
     grids, scales = headings(np.stack([q.occupancy for q in scored]), np.stack([q.scale for q in scored]))
     for ck in checkpoints:
         encoder = load_checkpoint(ck).encoder.eval()
         whole, _, _, cos = embed_all(encoder, occ, scale, views, vscale, grids, scales)
         index = database_index(ids, cats, occ, scale, whole)
         for name in ("whole", "mean"):
-            ranked = np.argsort(-served_rows(index, [], grids, scales, cos[name], 200, "whole"), axis=1, kind="stable")
+            ranked = np.argsort(-served_rows(index, [], grids, scales, cos[name], 200, "whole", args.floor_layers), axis=1, kind="stable")
             grades = [category_grades([str(cats[j]) for j in ranked[i, :50]], q.synset) for i, q in enumerate(scored)]
-            print(f"real {ck} learned {name}: top1 {np.mean([g[0] == 1 for g in grades]):.3f} "
-                  f"MRR {np.mean([1 / g[0] if g[0] else 0 for g in grades]):.3f} "
-                  f"top-10 share {np.mean([g[1] for g in grades]):.3f}", flush=True)
+            print(f"real {ck} learned {name}: {real_figures(grades)}", flush=True)
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def real_figures(grades) -> str:
+    """Top-1 category agreement, MRR and top-10 share of ``evaluation.realcheck.category_grades`` rows."""
+    return (f"top1 {np.mean([g[0] == 1 for g in grades]):.3f} MRR {np.mean([1 / g[0] if g[0] else 0 for g in grades]):.3f} "
+            f"top-10 share {np.mean([g[1] for g in grades]):.3f}")
+
+
+def probe_arguments(description: str) -> argparse.ArgumentParser:
+    """The options every probe of this kind takes: checkpoints, the database, a scan set or the real scene."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("--checkpoint", type=Path, nargs="+", required=True)
     p.add_argument("--cads", type=Path, required=True)
     p.add_argument("--voxel-cache", type=Path, default=None)
     p.add_argument("--scans", type=Path, default=None)
     p.add_argument("--split", choices=("val", "train"), default="val")
     p.add_argument("--real", action="store_true", help="the real scene0000_00's box crops instead of --scans")
+    p.add_argument("--floor-layers", type=int, default=None,
+                   help="the bottom layers the re-rank overlap leaves out (default: the service's; 0: every layer)")
+    return p
+
+
+def main() -> int:
+    p = probe_arguments(__doc__.split("\n\n")[0])
     p.add_argument("--azimuths", default="0,90,180,270")
     p.add_argument("--spread", type=float, default=40.0)
     p.add_argument("--elevation", type=float, default=30.0)

@@ -12,7 +12,6 @@ lam 0 is the service's default ranking.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,12 +24,12 @@ DEPTHS = (200, 400, 800)
 PRIORS = (0.0, 0.01, 0.02, 0.04)
 
 
-def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50) -> dict:
+def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50, floor_layers: int | None = None) -> dict:
     """(N, lam) -> per query its first ``depth`` rows."""
     from cad_views import headings
 
     from evaluation.baselines.rerank import database_index
-    from index.rerank import COSINE_WEIGHT, Ranking, geometry_scores
+    from index.rerank import COSINE_WEIGHT, FLOOR_LAYERS, Ranking, geometry_scores
     from model.encoder import embed_numpy
 
     emb = embed_numpy(encoder, occ, scale, device="cpu")
@@ -38,7 +37,8 @@ def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50) ->
     grids, scales = headings(q_occ, q_scale)
     q = embed_numpy(encoder, grids.reshape(-1, *grids.shape[2:]), scales.reshape(-1, 3),
                     device="cpu").reshape(len(grids), grids.shape[1], -1)
-    ranking = Ranking(top_k=max(DEPTHS), rerank=max(DEPTHS))
+    ranking = Ranking(top_k=max(DEPTHS), rerank=max(DEPTHS),
+                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
     out = {(n, lam): [] for n in DEPTHS for lam in PRIORS}
     for i in range(len(grids)):
         cos = q[i] @ emb.T
@@ -55,49 +55,41 @@ def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50) ->
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", type=Path, nargs="+", required=True)
-    p.add_argument("--cads", type=Path, required=True)
-    p.add_argument("--voxel-cache", type=Path, default=None)
-    p.add_argument("--scans", type=Path, default=None)
-    p.add_argument("--split", choices=("val", "train"), default="val")
-    p.add_argument("--real", action="store_true", help="the real scene0000_00's box crops instead of --scans")
-    args = p.parse_args()
+    from cad_views import probe_arguments, real_figures
+
+    args = probe_arguments(__doc__.split("\n\n")[0]).parse_args()
     import torch
 
     from model.checkpoint import load_checkpoint
 
     torch.set_num_threads(1)
     if args.real:
-        from evaluation.realcheck import category_grades, default_realdata, scene_queries
-        from model.data import load_cad_database
+        from evaluation.realcheck import (
+            category_grades,
+            default_realdata,
+            real_database,
+            scene_queries,
+            scored_queries,
+        )
 
-        main_db = load_cad_database(args.cads, args.voxel_cache, resolution=32)
-        rd = default_realdata()
-        shapenet = load_cad_database(rd / "shapenet-v2", args.voxel_cache, resolution=32)
-        ids = list(main_db.ids) + [f"real:{i}" for i in shapenet.ids]
-        cats = np.concatenate([main_db.categories, shapenet.categories])
-        occ = np.concatenate([main_db.occupancy, shapenet.occupancy])
-        scale = np.concatenate([main_db.scale, shapenet.scale])
-        queries, _ = scene_queries(rd, 32, "box")
-        known = set(cats.tolist())
-        scored = [q for q in queries if q.synset in known and q.points > 0]
+        db = real_database(args.cads, default_realdata(), args.voxel_cache)
+        scored = scored_queries(scene_queries(default_realdata(), 32, "box")[0], db.categories)
         for ck in args.checkpoint:
-            out = rankings(load_checkpoint(ck).encoder.eval(), occ, scale, ids, cats,
-                           np.stack([q.occupancy for q in scored]), np.stack([q.scale for q in scored]))
+            out = rankings(load_checkpoint(ck).encoder.eval(), db.occupancy, db.scale, db.ids, db.categories,
+                           np.stack([q.occupancy for q in scored]), np.stack([q.scale for q in scored]),
+                           floor_layers=args.floor_layers)
             for (n, lam), rows in out.items():
-                g = [category_grades([str(cats[j]) for j in r], q.synset) for r, q in zip(rows, scored, strict=True)]
-                print(f"real {ck} N {n} lam {lam}: top1 {np.mean([x[0] == 1 for x in g]):.3f} "
-                      f"MRR {np.mean([1 / x[0] if x[0] else 0 for x in g]):.3f} top-10 share {np.mean([x[1] for x in g]):.3f}",
-                      flush=True)
+                g = [category_grades([str(db.categories[j]) for j in r], q.synset) for r, q in zip(rows, scored, strict=True)]
+                print(f"real {ck} N {n} lam {lam}: {real_figures(g)}", flush=True)
         return 0
-    from evaluation.metrics import per_query_metrics, summarize
     from rerank_select import val_benchmark
+
+    from evaluation.metrics import per_query_metrics, summarize
 
     args.max_queries, args.query_grids = 0, "crops"
     b = val_benchmark(args)
     out = rankings(load_checkpoint(args.checkpoint[0]).encoder.eval(), b.cad_occupancy, b.cad_scale, b.cad_ids,
-                   b.cad_categories, b.query_occupancy, b.query_scale)
+                   b.cad_categories, b.query_occupancy, b.query_scale, floor_layers=args.floor_layers)
     for (n, lam), rows in out.items():
         m = summarize(per_query_metrics(np.stack(rows), b.ground_truth, b.query_categories, b.cad_categories,
                                         b.cad_occupancy), b.query_categories)["metrics"]

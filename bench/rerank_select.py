@@ -74,6 +74,8 @@ def main() -> int:
     p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--floor-layers", type=int, default=None,
+                   help="the bottom layers every variant's overlap leaves out (default: the service's; 0: every layer)")
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
                    help="the queries' encoder as the service runs it (service.serving_index.query_encoder); "
                    "the CADs stay float32, as the index build embeds them")
@@ -89,7 +91,15 @@ def main() -> int:
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
     from geometry.overlap import turn_grid, turn_scale
-    from index.rerank import BOX_SCALES, BOX_SEARCH, EXCESS, FLOOR_LAYERS, HEADING_TURNS, Ranking, rank_candidates
+    from index.rerank import (
+        BOX_SCALES,
+        BOX_SEARCH,
+        EXCESS,
+        FLOOR_LAYERS,
+        HEADING_TURNS,
+        Ranking,
+        rank_candidates,
+    )
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
@@ -137,7 +147,8 @@ def main() -> int:
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
                  extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
-                 floor=FLOOR_LAYERS):
+                 floor=None):
+        floor = (FLOOR_LAYERS if args.floor_layers is None else args.floor_layers) if floor is None else floor
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,

@@ -166,6 +166,27 @@ def teacher_ranking(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, hea
     return [row for row in np.argsort(-best, axis=1, kind="stable")[:, :depth]]
 
 
+def real_database(cads_dir: Path, realdata: Path, voxel_cache: Path | None, resolution: int = 32) -> SimpleNamespace:
+    """Returns the database real instances are retrieved from: the CADs of ``cads_dir`` and the
+    real ShapeNet models of ``realdata`` (ids prefixed "real:"), as ``ids``, ``categories``,
+    ``occupancy``, ``scale`` arrays and the two ``parts`` (``model.data.CadDatabase``)."""
+    from model.data import load_cad_database
+
+    main = load_cad_database(cads_dir, voxel_cache, resolution=resolution)
+    real = load_cad_database(realdata / "shapenet-v2", voxel_cache, resolution=resolution)
+    return SimpleNamespace(
+        ids=list(main.ids) + [f"real:{i}" for i in real.ids],
+        categories=np.concatenate([main.categories, real.categories]),
+        occupancy=np.concatenate([main.occupancy, real.occupancy]),
+        scale=np.concatenate([main.scale, real.scale]), parts=(main, real))
+
+
+def scored_queries(queries: list[RealQuery], categories: np.ndarray) -> list[RealQuery]:
+    """The instances whose label maps to a database category and whose crop holds points."""
+    known = set(np.asarray(categories).tolist())
+    return [q for q in queries if q.synset in known and q.points > 0]
+
+
 def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cache: Path | None,
               figures: Path | None = None, headings: int = 4, rerank: int | None = None,
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
@@ -183,7 +204,6 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     from evaluation.baselines.rerank import database_index, ranked_rows
     from index.rerank import EXCESS, FLOOR_LAYERS, RERANK
     from model.checkpoint import load_checkpoint
-    from model.data import load_cad_database
     from model.encoder import embed_numpy
 
     rerank = RERANK if rerank is None else rerank
@@ -199,16 +219,11 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         raise ValueError("give exactly one of `checkpoint` and `teacher`")
     loaded = load_checkpoint(checkpoint) if checkpoint is not None else None
     res = loaded.encoder.config.resolution if loaded is not None else 32
-    voxels = voxel_cache
-    main = load_cad_database(cads_dir, voxels, resolution=res)
-    real = load_cad_database(realdata / "shapenet-v2", voxels, resolution=res)
-    ids = list(main.ids) + [f"real:{i}" for i in real.ids]
-    cats = np.concatenate([main.categories, real.categories])
-    occ = np.concatenate([main.occupancy, real.occupancy])
-    scale = np.concatenate([main.scale, real.scale])
+    db = real_database(cads_dir, realdata, voxel_cache, res)
+    main, real = db.parts
+    ids, cats, occ, scale = db.ids, db.categories, db.occupancy, db.scale
     queries, facts = scene_queries(realdata, res, crop)
-    known = set(cats.tolist())
-    scored = [q for q in queries if q.synset in known and q.points > 0]
+    scored = scored_queries(queries, cats)
     q_occ = np.stack([q.occupancy for q in queries])
     q_scale = np.stack([q.scale for q in queries])
     if teacher is not None:
@@ -256,7 +271,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         from evaluation.figures import retrieval_figure
         from evaluation.report import category_names
 
-        names = category_names(sorted(known | {q.synset for q in scored}))
+        names = category_names(sorted(set(cats.tolist()) | {q.synset for q in scored}))
         pics = []
         for i, q in enumerate(queries):
             if q not in scored:
