@@ -80,24 +80,35 @@ def embed_all(encoder, occ, scale, views, vscale, qgrids, qscales):
     return whole, vemb, q, {"whole": cw, "views": cv, "max": np.maximum(cw, cv), "mean": (cw + cv) / 2}
 
 
+def served_scores(index, vindex, grids, scales, cos, cand, ranking, geometry="whole"):
+    """One query's served scores of the candidate rows ``cand``: (1 - w) geometry + w cosine at
+    its best heading, as ``index.rerank.rank_candidates`` scores them; ``geometry`` "whole"
+    against the CAD, "max" the best of the CAD and its views (``vindex``)."""
+    from index.rerank import COSINE_WEIGHT, geometry_scores
+
+    geo = geometry_scores(index, cand, grids, scales, ranking)
+    if geometry == "max":
+        geo = np.maximum(geo, np.max([geometry_scores(v, cand, grids, scales, ranking) for v in vindex], axis=0))
+    return ((1 - COSINE_WEIGHT) * geo + COSINE_WEIGHT * np.clip(cos[:, cand], 0, 1)).max(0)
+
+
+def rerank_ranking(rerank, floor_layers=None):
+    """The ``index.rerank.Ranking`` the probes re-score ``rerank`` candidates with."""
+    from index.rerank import FLOOR_LAYERS, Ranking
+
+    return Ranking(top_k=rerank, rerank=rerank, floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
+
+
 def served_rows(index, vindex, grids, scales, cos, rerank, geometry, floor_layers=None):
     """Per query the ranked rows: the ``rerank`` best CADs by the learned score (best heading),
-    re-scored as the service does, ``geometry`` "whole" against the CAD, "max" the best of the
-    CAD and its views; then the rest by the learned score."""
-    from index.rerank import COSINE_WEIGHT, FLOOR_LAYERS, Ranking, geometry_scores
-
-    ranking = Ranking(top_k=rerank, rerank=rerank,
-                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
+    re-scored as the service does (``served_scores``); then the rest by the learned score."""
+    ranking = rerank_ranking(rerank, floor_layers)
     out = []
     for i in range(len(grids)):
         best = cos[i].max(0)
         cand = np.argsort(-best, kind="stable")[:rerank]
-        geo = geometry_scores(index, cand, grids[i], scales[i], ranking)
-        if geometry == "max":
-            geo = np.maximum(geo, np.max([geometry_scores(v, cand, grids[i], scales[i], ranking) for v in vindex], axis=0))
-        score = ((1 - COSINE_WEIGHT) * geo + COSINE_WEIGHT * np.clip(cos[i][:, cand], 0, 1)).max(0)
         s = best.copy()
-        s[cand] = 2 + score
+        s[cand] = 2 + served_scores(index, vindex, grids[i], scales[i], cos[i], cand, ranking, geometry)
         out.append(s)
     return np.stack(out)
 

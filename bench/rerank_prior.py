@@ -26,10 +26,9 @@ PRIORS = (0.0, 0.01, 0.02, 0.04)
 
 def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50, floor_layers: int | None = None) -> dict:
     """(N, lam) -> per query its first ``depth`` rows."""
-    from cad_views import headings
+    from cad_views import headings, rerank_ranking, served_scores
 
     from evaluation.baselines.rerank import database_index
-    from index.rerank import COSINE_WEIGHT, FLOOR_LAYERS, Ranking, geometry_scores
     from model.encoder import embed_numpy
 
     emb = embed_numpy(encoder, occ, scale, device="cpu")
@@ -37,15 +36,13 @@ def rankings(encoder, occ, scale, ids, cats, q_occ, q_scale, depth: int = 50, fl
     grids, scales = headings(q_occ, q_scale)
     q = embed_numpy(encoder, grids.reshape(-1, *grids.shape[2:]), scales.reshape(-1, 3),
                     device="cpu").reshape(len(grids), grids.shape[1], -1)
-    ranking = Ranking(top_k=max(DEPTHS), rerank=max(DEPTHS),
-                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
+    ranking = rerank_ranking(max(DEPTHS), floor_layers)
     out = {(n, lam): [] for n in DEPTHS for lam in PRIORS}
     for i in range(len(grids)):
         cos = q[i] @ emb.T
         order = np.argsort(-cos.max(0), kind="stable")
         cand = order[:max(DEPTHS)]
-        geo = geometry_scores(index, cand, grids[i], scales[i], ranking)
-        score = ((1 - COSINE_WEIGHT) * geo + COSINE_WEIGHT * np.clip(cos[:, cand], 0, 1)).max(0)
+        score = served_scores(index, [], grids[i], scales[i], cos, cand, ranking)
         for n in DEPTHS:
             for lam in PRIORS:
                 s = score[:n] - lam * np.log1p(np.arange(n) / 100.0)

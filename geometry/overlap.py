@@ -137,9 +137,9 @@ def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
     ``iou``: |q & c| / (|c| + excess |q - c|), with ``excess`` 1 the IoU |q & c| / |q | c|; below
     1 the query voxels no CAD surface explains (clutter in the box) cost less; ``coverage``:
     |q & c| / |q|, the share of the query that the CAD explains (blind to CAD voxels the scan
-    does not show); ``tolerant`` (32^3 only): (|q & D(c)| + |D(q) & c|) / (|q| + |c|) with D the one-voxel dilation, the share of each
-    surface within one voxel of the other, so a box a voxel off does not zero the overlap of
-    thin shells. ``cad_counts`` (C,) are the CADs' popcounts when the caller holds them.
+    does not show); ``tolerant`` (32^3 only): (|q & D(c)| + |D(q) & c|) / (|q| + |c|) with D the
+    one-voxel dilation, the share of each surface within one voxel of the other, so a box a
+    voxel off does not zero the overlap of thin shells. ``cad_counts`` (C,) are the CADs' popcounts when the caller holds them.
     """
     if kind not in OVERLAP_KINDS:
         raise ValueError(f"`kind` must be one of {OVERLAP_KINDS}, got {kind!r}")

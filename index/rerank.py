@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from geometry.grid import DEFAULT_GRID
 from geometry.overlap import (
     floor_mask,
     pack_grids,
@@ -41,11 +42,17 @@ EXCESS = 0.5
 (``geometry.overlap.packed_overlap``): clutter in a box costs half of what a missing CAD surface
 costs (docs/EXPERIMENTS.md, "Clutter at half weight"); 1 is the plain IoU."""
 
-FLOOR_LAYERS = 3
-"""Bottom voxel layers (Y) left out of the re-rank overlap on both sides: the 2 of the grid's
-padding and the box's lowest. An object on the floor is never scanned from below, and the floor
-fills that layer of every query, where it rewarded the CADs with a closed bottom over the ones
-on legs (docs/EXPERIMENTS.md, "The floor out of the re-rank overlap"); 0 reads every layer."""
+def floor_layers(padding: int) -> int:
+    """Bottom voxel layers (Y) left out of the re-rank overlap on both sides for grids of this
+    ``padding``: the padding's and the box's lowest. An object on the floor is never scanned
+    from below, and the floor fills that layer of every query, where it rewarded the CADs with a
+    closed bottom over the ones on legs (docs/EXPERIMENTS.md, "The floor out of the re-rank
+    overlap")."""
+    return padding + 1
+
+
+FLOOR_LAYERS = floor_layers(DEFAULT_GRID.padding)
+"""``floor_layers`` of the default grid (padding 2): 3; 0 reads every layer."""
 
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""

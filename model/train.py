@@ -64,7 +64,8 @@ class TrainConfig:
             its mirrored CADs); 0: off.
         partial: probability per training scan of losing its back or its bottom, as against a
             wall or on the floor (``random_partial``); 0: off.
-        temperature, target_temperature: the listwise objective's (``ListwiseObjective``).
+        temperature, target_temperature: the listwise objective's (``ListwiseObjective``); the
+            student's ``temperature`` is also the ``views`` term's.
         mine: m' > 0: each scan also brings the student's own current top-m' CADs into the batch
             (``mined_rows``: its eval-mode embedding against every CAD's, the CADs re-embedded
             every ``mine_every`` steps), so the list holds the confusions the student makes and
@@ -285,13 +286,14 @@ def database_views(database: CadDatabase) -> np.ndarray:
                      for s in surface_shell(database.occupancy)])
 
 
-def view_rows(views: np.ndarray, cads: np.ndarray, rng: np.random.Generator, most: int) -> tuple[np.ndarray, np.ndarray]:
+def view_rows(views: np.ndarray, cads: np.ndarray, rng: np.random.Generator, most: int,
+              resolution: int) -> tuple[np.ndarray, np.ndarray]:
     """Returns the positions (n,) in ``cads`` of up to ``most`` of the batch's CADs drawn without
     replacement, and their grids (n, R, R, R) bool, one random view of each."""
     pos = np.sort(rng.choice(len(cads), size=min(most, len(cads)), replace=False))
     pick = rng.integers(0, views.shape[1], size=len(pos))
-    r = round((views.shape[2] * 8) ** (1 / 3))
-    grids = np.unpackbits(views[cads[pos], pick], axis=1)[:, : r**3].reshape(len(pos), r, r, r).astype(bool)
+    r = resolution
+    grids = np.unpackbits(views[cads[pos], pick], axis=1, count=r**3).reshape(len(pos), r, r, r).astype(bool)
     return pos, grids
 
 
@@ -581,10 +583,10 @@ def train(
             view_term = None
             if views is not None:  # after the CADs, so the flip and shift below treat them alike
                 cads = batch.cad_rows.numpy()
-                pos, view_grids = view_rows(views, cads, rng, config.batch_size // 2)
+                pos, view_grids = view_rows(views, cads, rng, config.batch_size // 2, database.occupancy.shape[-1])
                 grids = torch.cat([grids, torch.from_numpy(view_grids).to(grids.device, grids.dtype)])
                 scale = torch.cat([scale, scale[n_scans + pos]])
-                view_term = (torch.from_numpy(pos).to(device), config.views, getattr(objective, "temperature", 0.05))
+                view_term = (torch.from_numpy(pos).to(device), config.views, config.temperature)
             if config.partial:  # the scans only: a CAD is whole
                 grids = torch.cat([random_partial(grids[:n_scans], rng, config.partial), grids[n_scans:]])
             grids = random_flip(grids, rng, config.flip)

@@ -29,7 +29,7 @@ from geometry import (
 )
 from geometry.crop import CROP_SAMPLE_DENSITY
 from geometry.overlap import turn_grid, turn_scale
-from index.rerank import BOX_SEARCH, HEADING_TURNS, Ranked, Ranking, rank_candidates
+from index.rerank import BOX_SEARCH, HEADING_TURNS, Ranked, Ranking, floor_layers, rank_candidates
 from readers.shapenet import resolve_category
 from service.batcher import SearchParams
 from service.errors import InvalidInputError, LimitExceededError
@@ -464,9 +464,8 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     headings = [q.turned(k) for q in queries for k in turns]  # object-major, H per object
     occ = np.stack([h.occupancy for h in headings])  # (Q H, R, R, R)
     scale = np.stack([h.scale for h in headings]).astype(np.float32)  # (Q H, 3)
-    # the floor layers sit above the padding the index was built with
     ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search],
-                      floor_layers=serving.manifest.padding + 1)
+                      floor_layers=floor_layers(serving.manifest.padding))
     search = SearchParams(serving.index, max(request.top_k, request.rerank), allowed, excluded)
     emb, _, rows = await embed_and_search(serving.encoder, occ, scale, search)
     n = len(turns)

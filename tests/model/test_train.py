@@ -355,7 +355,7 @@ def test_views_term_reads_the_batch_cads_own_views_and_scores_their_cross_entrop
     _, db, scans, proxy = tiny
     views = database_views(db)
     cads = np.array([7, 3, 11, 5, 0])
-    pos, grids = view_rows(views, cads, np.random.default_rng(0), 3)
+    pos, grids = view_rows(views, cads, np.random.default_rng(0), 3, db.occupancy.shape[-1])
     assert len(pos) == 3 == len(set(pos.tolist())) and grids.dtype == bool
     for p, g in zip(pos, grids, strict=True):
         own = partial_views(surface_shell(db.occupancy[cads[p]]))
