@@ -2,11 +2,12 @@
 # One arm of an issue-#19 A/B (docs/EXPERIMENTS.md): trains the shipped recipe (GEO50: listwise,
 # 4 proxy neighbours, proxy 0.5 / 0.5, seed 0, one thread) with the extra `cadret train` options
 # given, then the four validations every arm of that page reports: the 194 validation objects,
-# the 880 held-out seed-9 objects in true, fitted and detector boxes, and the real scene.
+# the 880 held-out seed-9 objects in true, fitted (to the points; to the floor, `_fitf`) and detector
+# boxes, and the real scene.
 #
 #   bench/ab_arm.sh NAME STEPS [cadret train options...]      e.g. bench/ab_arm.sh REFIT 450 --refit 0.5 --refit-scans DIR
 #
-# env: DATA (default /work/data) holds scans_seen, proxy, scans_seen_v9{,_fitc,_pred} (made by the
+# env: DATA (default /work/data) holds scans_seen, proxy, scans_seen_v9{,_fitc,_fitf,_pred} (made by the
 # commands at the top of docs/RESULTS.md and docs/EXPERIMENTS.md); SCANS / PROXY override the
 # training set; OUT (default $DATA/ab) gets NAME.ckpt and one text or JSON file per validation;
 # FLOOR sets the re-rank overlap's floor layers of every validation (default: the service's).
@@ -32,7 +33,7 @@ fi
 export OMP_NUM_THREADS=1 PYTHONPATH=.
 "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DB" --scans "$DATA/scans_seen" --voxel-cache "$VOX" \
   --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.val.txt" 2>&1
-for set in "" _fitc _pred; do
+for set in "" _fitc _fitf _pred; do
   "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DB" --scans "$DATA/scans_seen_v9$set" --split train \
     --voxel-cache "$VOX" --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.v9$set.txt" 2>&1
 done

@@ -20,7 +20,7 @@ def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=("seen", "unseen"), default="seen")
     p.add_argument("--boxes", choices=("gt", "predicted"), default="gt",
                    help="crop with ground-truth boxes or detector-like perturbed boxes")
-    p.add_argument("--preset", choices=("tiny", "default", "cluttered"), default="default",
+    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes"), default="default",
                    help="tiny: seconds; default: the shipped data; cluttered: default + denser furniture "
                         "and clutter (docs/SCANS.md, Sim-to-real)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
@@ -68,6 +68,10 @@ def register_predicted(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fitted-heading", choices=("nearest", "canonical"), default="canonical",
                    help="with --boxes fitted: the fit's canonical heading, front unknown as in a real "
                         "query (default), or its quarter turn nearest the ground truth's (training)")
+    p.add_argument("--fitted-bottom", choices=("floor", "points"), default="floor",
+                   help="with --boxes fitted: a box within 10 cm of the floor reaches down to it, as a "
+                        "real segment of an object on the floor does (default), or the points' own "
+                        "bottom (the fitted boxes before 2026-12-25)")
     p.set_defaults(func=_run_predicted)
 
 
@@ -78,7 +82,8 @@ def _run_predicted(args: argparse.Namespace) -> int:
 
     m = repredict_scans(args.scans, args.out, seed=args.seed, splits=args.splits, link=args.link,
                         workers=args.workers, mask_outside=args.mask_outside,
-                        progress=sys.stderr.isatty(), boxes=args.boxes, heading=args.fitted_heading)
+                        progress=sys.stderr.isatty(), boxes=args.boxes, heading=args.fitted_heading,
+                        bottom=args.fitted_bottom)
     counts = ", ".join(f"{s} {v['objects']}" for s, v in m["predicted"]["stats"].items())
     print(f"synth predicted: re-cropped {counts} objects in {args.boxes} boxes (seed {args.seed}) "
           f"in {m['_timing_s']['total']:.1f} s -> {args.out}")

@@ -7,7 +7,8 @@ as the training crops, so the figures do not depend on how finely each mesh is t
 Labels per sample: the object itself, floor, wall, another annotated object, unannotated.
 Boxes: real = `readers.scannet.minimal_area_box` of the instance's points (the box fitting of
 the real-data check); simulated = the ground-truth box the training crops use ("gt") and the
-same minimal-area fit to the object's fused-mesh vertices ("fitted").
+same minimal-area fit to the object's fused-mesh vertices, down to the floor when it stands on
+it as a real segment does ("fitted", `synth.scans.repredict.segment_box`).
 
 Statistics per crop (precise definitions in docs/SCANS.md, "Sim-to-real"):
 - occupancy share: occupied voxels of the crop grid / voxels of the inner (unpadded) box;
@@ -17,8 +18,9 @@ Statistics per crop (precise definitions in docs/SCANS.md, "Sim-to-real"):
   (split into annotated neighbours and unannotated surface);
 - point density: vertices of the object's own mesh faces per m^2 of their area;
 - box tightness: mean over the 3 box axes of the 1-99 percentile span of the own samples / extent;
-- also azimuth coverage, surface noise, floor and wall shares, and (simulated only)
-  completeness against the clean instance, which validates the completeness proxy.
+- also azimuth coverage, surface noise, floor and wall shares, the box bottom's height above
+  the floor (m), and (simulated only) completeness against the clean instance, which validates
+  the completeness proxy.
 The domain classifier (`synth.scans.domain_classifier`) gives the AUC of telling real from
 simulated grids.
 """
@@ -45,7 +47,7 @@ OWN, FLOOR_L, WALL_L, OTHER_L, UNANNOTATED_L = 0, 1, 2, 3, 4
 FLOOR_BAND = 0.04  # m above the floor: the simulator's floor label band (`room.label_points`)
 STATISTICS = ("occupied_share", "surface_completeness", "clutter_share", "neighbour_share",
               "unannotated_share", "point_density", "box_tightness", "coverage", "surface_noise_mm",
-              "floor_share", "wall_share", "completeness_vs_clean")
+              "floor_share", "wall_share", "completeness_vs_clean", "bottom_above_floor")
 
 
 def surface_samples(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
@@ -234,15 +236,17 @@ def real_crops(scene_dir: Path, label_tsv: Path, synsets: set[str],
             continue
         vertex_labels = np.where(inst == k, OWN, kind)
         occ, row = _crop(verts, faces, vertex_labels, obj.box, spec, seed=0)
+        row["bottom_above_floor"] = float(obj.box.center[2] - obj.box.extents[1] / 2 - floor_z)
         crops.append(RealismCrop("real", "fitted", synset, f"{scene.scene_id}:{obj.object_id} {label}", occ, row,
                                  instance_crop(verts, faces, vertex_labels, obj.box, spec, seed=0)))
     return crops, skipped
 
 
-def simulated_crops(job, spec: GridSpec = DEFAULT_GRID) -> list[RealismCrop]:
+def simulated_crops(job, spec: GridSpec = DEFAULT_GRID, fitted_bottom: str = "floor") -> list[RealismCrop]:
     """Simulates one scene (`scene.SceneJob`) and returns each annotated object's crops in its
-    ground-truth box and in the minimal-area box fitted to its fused-mesh vertices."""
-    from readers.scannet import minimal_area_box
+    ground-truth box and in the minimal-area box fitted to its fused-mesh vertices, reaching the
+    floor as a real segment's does (`repredict.segment_box`)."""
+    from synth.scans.repredict import segment_box
     from synth.scans.room import CLUTTER, FLOOR, WALL
     from synth.scans.scene import simulate_scene
 
@@ -255,14 +259,21 @@ def simulated_crops(job, spec: GridSpec = DEFAULT_GRID) -> list[RealismCrop]:
         seed = job.seed % (2**31) + obj.index
         r3 = spec.resolution**3
         gt_occ = np.unpackbits(rec["occupancy"])[:r3].astype(bool).reshape(spec.shape)
-        fitted = minimal_area_box(verts[labels == obj.index], up="z")
+        fitted = segment_box(verts[labels == obj.index], fitted_bottom)
         for kind, box, occ in (("gt", obj.box, gt_occ), ("fitted", fitted, None)):
             grid, row = _crop(verts, faces, lab, box, spec, seed, occupancy=occ)
+            row["bottom_above_floor"] = float(box.center[2] - box.extents[1] / 2)  # the floor is z = 0
             row["completeness_vs_clean"] = (completeness(gt_occ, obj.mesh_local, obj.box.extents, spec)
                                             if kind == "gt" else float("nan"))
             own = instance_crop(verts, faces, lab, box, spec, seed) if kind == "fitted" else None
             out.append(RealismCrop("simulated", kind, obj.synset, f"{job.scene_id}:{rec['index']}", grid, row, own))
     return out
+
+
+def height_profile(grids: list[np.ndarray]) -> list[float]:
+    """Returns the mean occupied share of each layer of the up axis (grid axis 1, bottom first)
+    over the (R, R, R) grids."""
+    return [round(float(v), 4) for v in np.mean([np.asarray(g, bool).mean(axis=(0, 2)) for g in grids], axis=0)]
 
 
 def _summary(rows: list[dict]) -> dict:
@@ -476,12 +487,14 @@ def _subsample(sim: list[RealismCrop], counts: dict[str, int], per_real: int, se
 
 def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: int = 0,
                preset: str = "default", per_real: int = 4, workers: int = 1,
-               figures: str | Path | None = None, k: int = 5, repeats: int = 4, pictures: bool = False) -> dict:
+               figures: str | Path | None = None, k: int = 5, repeats: int = 4, pictures: bool = False,
+               fitted_bottom: str = "floor") -> dict:
     """Returns the sim-to-real report: statistics of real and simulated crops of the same
     categories, per category, and the domain classifier's AUC (real vs simulated).
 
     figures: folder for `crops_real_vs_sim_<preset>.png`; with `pictures`, also the scene
-    pictures of `make_pictures` (fused_scene.png, ...) of scene 0 of the seen protocol."""
+    pictures of `make_pictures` (fused_scene.png, ...) of scene 0 of the seen protocol.
+    fitted_bottom: the simulated fitted boxes' bottom (`repredict.segment_box`)."""
     if pictures and figures is None:
         raise ValueError("`pictures` needs a `figures` folder")
     import tempfile
@@ -519,11 +532,11 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
                 for i in range(scenes)]
         if workers > 1:
             with worker_pool(workers) as pool:
-                for part in pool.imap(partial(simulated_crops, spec=spec), jobs):
+                for part in pool.imap(partial(simulated_crops, spec=spec, fitted_bottom=fitted_bottom), jobs):
                     sim += part
         else:
             for job in jobs:
-                sim += simulated_crops(job, spec)
+                sim += simulated_crops(job, spec, fitted_bottom)
     keep = set(_subsample(sim, counts, per_real, seed))
     sim = [c for c in sim if c.key in keep]
     by_kind = {kind: [c for c in sim if c.box_kind == kind] for kind in ("gt", "fitted")}
@@ -549,6 +562,13 @@ def run_report(cads: str | Path, realdata: str | Path, scenes: int = 24, seed: i
     report["auc"]["real_vs_simulated_fitted_instance_crops"] = domain_auc(
         np.stack([c.instance_occupancy for c in real]),
         np.stack([c.instance_occupancy for c in by_kind["fitted"]]), k=k, repeats=repeats, seed=seed).to_dict()
+    # where along the up axis each side's voxels lie: the floor's layer, the weight of the tops
+    report["height_profile"] = {
+        name: height_profile([getattr(c, attr) for c in rows])
+        for name, rows, attr in (("real", real, "occupancy"), ("simulated_gt", by_kind["gt"], "occupancy"),
+                                 ("simulated_fitted", by_kind["fitted"], "occupancy"),
+                                 ("real_instance", real, "instance_occupancy"),
+                                 ("simulated_fitted_instance", by_kind["fitted"], "instance_occupancy"))}
     # the classifier's floor at this sample size: two halves of the same simulated set
     fit = by_kind["fitted"]
     half = np.random.default_rng(np.random.SeedSequence([int(seed), 8])).permutation(len(fit))
@@ -617,6 +637,10 @@ def markdown(report: dict) -> str:
     for name, a in report["auc"].items():
         lines.append(f"| {name} ({a['a_count']} vs {a['b_count']}, {a['k']}-fold x {a['repeats']}) | "
                      f"{a['mean']:.3f} +- {a['std']:.3f} |")
+    if "height_profile" in report:
+        lines += ["", "occupied share per layer of the up axis, bottom (padding 0-1) to top (%):", ""]
+        lines += [f"- {name}: " + " ".join(f"{100 * v:.0f}" for v in prof)
+                  for name, prof in report["height_profile"].items()]
     if "completeness_proxy_spearman" in report:
         lines += ["", f"surface completeness vs completeness against the clean instance (simulated, "
                       f"gt boxes): Spearman {report['completeness_proxy_spearman']:.2f}"]
@@ -641,7 +665,7 @@ def run_cli(args: argparse.Namespace) -> int:
         return 0
     report = run_report(args.cads, args.realdata, scenes=args.scenes, seed=args.seed, preset=args.preset,
                         per_real=args.per_real, workers=args.workers, figures=args.figures,
-                        pictures=args.pictures)
+                        pictures=args.pictures, fitted_bottom=args.fitted_bottom)
     if args.json:
         write_text_atomic(Path(args.json), json.dumps(report, indent=2, sort_keys=True) + "\n", permissions=SHARED)
     print(markdown(report), end="")

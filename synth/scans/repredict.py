@@ -64,6 +64,30 @@ BOX_SOURCES = ("detector", "fitted")
 # the heading of a fitted box: its quarter turn nearest the ground truth's (the answer of an
 # ideal heading search), or the fit's own canonical one (front unknown, as a real query)
 FITTED_HEADINGS = ("nearest", "canonical")
+FITTED_BOTTOMS = ("floor", "points")
+TO_FLOOR = 0.10  # m: a segment whose lowest point lies this near the floor stands on it
+
+
+def segment_box(points: np.ndarray, bottom: str = "floor") -> OrientedBox:
+    """Returns the minimal-area box of an object's segment points (N, 3) in a simulated scene
+    (Z up, floor at z = 0).
+
+    bottom "floor": a box whose lowest point lies within TO_FLOOR of the floor is extended down to
+    it. A real ScanNet segment of an object standing on the floor reaches the floor (bottoms within
+    2 cm on scene0000_00, docs/EXPERIMENTS.md), but the simulator labels no vertex below 2 cm as an
+    object's, which would leave the floor a voxel under every fitted box. "points": the points' box.
+    """
+    from readers.scannet import minimal_area_box
+
+    if bottom not in FITTED_BOTTOMS:
+        raise ValueError(f"`bottom` must be one of {FITTED_BOTTOMS}, got {bottom!r}")
+    box = minimal_area_box(points, up="z")
+    low, high = float(np.min(points[:, 2])), float(np.max(points[:, 2]))
+    if bottom == "points" or not 0.0 < low < TO_FLOOR:
+        return box
+    center, extents = box.center.copy(), box.extents.copy()
+    center[2], extents[1] = high / 2.0, high  # box Y is the world's up
+    return OrientedBox(center, extents, box.rotation)
 
 
 class SourceScansError(ValueError):
@@ -152,20 +176,20 @@ def nearest_turn(box: OrientedBox, reference: OrientedBox) -> OrientedBox:
 def fitted_crop(
     vertices: np.ndarray, faces: np.ndarray, points: np.ndarray | None, gt_box: OrientedBox,
     source_mask: np.ndarray, spec: GridSpec, seed: int, heading: str = "canonical",
-    outside: str = "nearest",
+    outside: str = "nearest", bottom: str = "floor",
 ) -> tuple[Crop, dict]:
     """Returns the crop of a fused mesh in the minimal-area box of the object's points.
 
     points (N, 3): the object's observed vertices (its instance segment), or None when it has
-    none, where the ground-truth box is kept (facts "fallback" 1). heading: see FITTED_HEADINGS.
+    none, where the ground-truth box is kept (facts "fallback" 1). heading: see FITTED_HEADINGS;
+    bottom: see `segment_box`.
     """
-    from readers.scannet import minimal_area_box
     from synth.scans.crops import object_crop
 
     if heading not in FITTED_HEADINGS:
         raise ValueError(f"`heading` must be one of {FITTED_HEADINGS}, got {heading!r}")
     fallback = points is None or len(points) == 0
-    box = gt_box if fallback else minimal_area_box(points, up="z")
+    box = gt_box if fallback else segment_box(points, bottom)
     if not fallback and heading == "nearest":
         box = nearest_turn(box, gt_box)
     crop = object_crop(vertices, faces, None, box, spec, seed=seed % (2**31))
@@ -193,6 +217,7 @@ class _SceneJob:
     outside: str
     boxes: str = "detector"
     heading: str = "canonical"
+    bottom: str = "floor"
 
 
 def _recrop_scene(job: _SceneJob) -> list[dict]:
@@ -215,7 +240,7 @@ def _recrop_scene(job: _SceneJob) -> list[dict]:
         if job.boxes == "fitted":
             points = instances.get(int(key.rsplit(":", 1)[1]))
             crop, facts = fitted_crop(vertices, faces, points, gt, job.masks[i], spec,
-                                      object_seed(job.seed, key), job.heading, job.outside)
+                                      object_seed(job.seed, key), job.heading, job.outside, job.bottom)
         else:
             crop, facts = predicted_crop(vertices, faces, gt, job.masks[i], spec,
                                          object_seed(job.seed, key), job.min_voxels, job.outside)
@@ -265,6 +290,7 @@ def repredict_scans(
     progress: bool = False,
     boxes: str = "detector",
     heading: str = "canonical",
+    bottom: str = "floor",
 ) -> dict:
     """Writes a predicted-box copy of the scans folder `scans` into `out`; returns its manifest.
 
@@ -275,7 +301,7 @@ def repredict_scans(
     mask_outside: how mask voxels beyond the source crop grid are set (`resample_mask`).
     boxes: "detector" (perturbed ground truth) or "fitted" (minimal-area box of the object's
         instance points, read from the scene's segments and aggregation); heading: the fitted
-        box's heading (FITTED_HEADINGS).
+        box's heading (FITTED_HEADINGS); bottom: where its bottom lies (`segment_box`).
     """
     splits = tuple(splits)
     if not splits or len(set(splits)) != len(splits) or not set(splits) <= set(SPLITS):
@@ -288,6 +314,8 @@ def repredict_scans(
         raise ValueError(f"`boxes` must be one of {BOX_SOURCES}, got {boxes!r}")
     if heading not in FITTED_HEADINGS:
         raise ValueError(f"`heading` must be one of {FITTED_HEADINGS}, got {heading!r}")
+    if bottom not in FITTED_BOTTOMS:
+        raise ValueError(f"`bottom` must be one of {FITTED_BOTTOMS}, got {bottom!r}")
     src_dir, out_dir = Path(scans), Path(out)
     source = _read_source(src_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
@@ -299,14 +327,14 @@ def repredict_scans(
     # the manifest is written last inside the staging folder; the rename publishes it whole
     with staged_folder(out_dir, "crops") as staging:
         manifest = _repredict_into(src_dir, staging, source, int(seed), splits, link, workers,
-                                   mask_outside, progress, boxes, heading)
+                                   mask_outside, progress, boxes, heading, bottom)
     manifest["_timing_s"] = {"total": round(time.perf_counter() - t0, 3)}
     return manifest
 
 
 def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, splits: tuple[str, ...],
                     link: bool, workers: int, mask_outside: str, progress: bool,
-                    boxes: str = "detector", heading: str = "canonical") -> dict:
+                    boxes: str = "detector", heading: str = "canonical", bottom: str = "floor") -> dict:
     from synth.scans.simulate import _pool_map
 
     config = source.get("config", {})
@@ -335,7 +363,7 @@ def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, split
                                   source_crops.box_center[r], source_crops.box_extents[r],
                                   source_crops.box_rotation[r], source_crops.mask[r],
                                   source_crops.resolution, padding, seed, min_voxels, mask_outside,
-                                  boxes, heading))
+                                  boxes, heading, bottom))
         records = [rec for recs in _pool_map(_recrop_scene, jobs, workers, f"{split} scenes", progress)
                    for rec in recs]
         records.sort(key=lambda rec: rec["row"])  # the source's order
@@ -368,7 +396,7 @@ def _repredict_into(src_dir: Path, staging: Path, source: dict, seed: int, split
             "seed": seed,
             "splits": list(splits),
             "box_source": boxes,
-            **({"fitted_heading": heading} if boxes == "fitted" else {}),
+            **({"fitted_heading": heading, "fitted_bottom": bottom} if boxes == "fitted" else {}),
             "source": {"path": str(src_dir.resolve()),
                        "manifest_sha256": sha256_file(src_dir / "manifest.json"),
                        "seed": source.get("seed")},

@@ -19,7 +19,14 @@ from synth.scans.detector import perturb_box
 from synth.scans.fusion import TSDFVolume
 from synth.scans.presets import CATEGORY_SYNSETS, CATEGORY_WEIGHT, ScanConfig
 from synth.scans.room import CLUTTER, FLOOR, WALL, Room, label_points, layout_room
-from synth.scans.sensor import apply_noise, perturb_pose, pixel_rays, render_depth, room_trajectory
+from synth.scans.sensor import (
+    absent_faces,
+    apply_noise,
+    perturb_pose,
+    pixel_rays,
+    render_depth,
+    room_trajectory,
+)
 from synth.scans.sources import alter_mesh, fresh_mesh
 
 SYNSET_NAMES = {v: k for k, v in CATEGORY_SYNSETS.items()}
@@ -84,9 +91,10 @@ def scan_room(room: Room, cfg: ScanConfig, rng: np.random.Generator) -> tuple[TS
     poses = room_trajectory((sx, sy), cfg.frames, rng)
     normals = room.face_normals()
     rays = pixel_rays(cfg.intrinsics)
+    absent = absent_faces(room.vertices, room.faces, cfg.noise, rng)
     for pose in poses:
         depth, fid = render_depth(room.vertices, room.faces, cfg.intrinsics, pose)
-        depth = apply_noise(depth, fid, normals, pose, cfg.intrinsics, cfg.noise, rng, rays)
+        depth = apply_noise(depth, fid, normals, pose, cfg.intrinsics, cfg.noise, rng, rays, absent)
         fused_pose = perturb_pose(pose, rng, *cfg.pose_sigma)
         vol.integrate(depth, cfg.intrinsics, fused_pose)
     return vol, poses

@@ -56,12 +56,41 @@ class NoiseModel:
     random_dropout: float = 0.01
     min_depth: float = 0.5
     max_depth: float = 4.0
+    # materials a structured-light sensor never reads (dark, shiny, glass): this share of the
+    # `patch_size` cells of space returns no depth in any frame, leaving holes in the fused mesh
+    patch_dropout: float = 0.0
+    patch_size: float = 0.15  # metres
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.patch_dropout < 1.0:
+            raise ValueError(f"NoiseModel: patch_dropout must lie in [0, 1), got {self.patch_dropout}")
+        if self.patch_size <= 0:
+            raise ValueError(f"NoiseModel: patch_size must be > 0, got {self.patch_size}")
 
     @staticmethod
     def none() -> NoiseModel:
         """A noiseless sensor with the same range limits (for tests and references)."""
         return NoiseModel(axial=False, lateral_px=0.0, quantise=False, edge_dropout=0.0,
                           grazing_deg=90.0, grazing_full_deg=90.0, random_dropout=0.0)
+
+
+def absent_faces(vertices: np.ndarray, faces: np.ndarray, noise: NoiseModel,
+                 rng: np.random.Generator) -> np.ndarray | None:
+    """Returns (F,) bool, the faces the sensor never reads (`NoiseModel.patch_dropout`), or None
+    when it reads every material (no draw then, so such scenes keep their random stream).
+
+    Space is cut into cells of `patch_size` (a random offset per scene); each cell is dropped with
+    probability `patch_dropout`, and a face belongs to the cell of its centroid.
+    """
+    if noise.patch_dropout <= 0:
+        return None
+    offset = rng.uniform(0.0, noise.patch_size, 3)
+    centroids = np.asarray(vertices, np.float64)[np.asarray(faces)].mean(axis=1)
+    cells = np.floor((centroids + offset) / noise.patch_size).astype(np.int64)
+    _, cell_of_face = np.unique(cells, axis=0, return_inverse=True)
+    cell_of_face = cell_of_face.reshape(-1)
+    dropped = rng.random(int(cell_of_face.max()) + 1 if len(cell_of_face) else 0) < noise.patch_dropout
+    return dropped[cell_of_face]
 
 
 def axial_sigma(z: np.ndarray) -> np.ndarray:
@@ -189,13 +218,17 @@ def apply_noise(
     noise: NoiseModel,
     rng: np.random.Generator,
     rays: np.ndarray | None = None,
+    absent: np.ndarray | None = None,
 ) -> np.ndarray:
     """Returns a noisy depth map (H, W) float32, 0 where the sensor gives no measurement.
 
-    depth, face_ids: the clean z-buffer of `render_depth`; face_normals_world: (F, 3).
+    depth, face_ids: the clean z-buffer of `render_depth`; face_normals_world: (F, 3);
+    absent: (F,) bool faces that return no depth (`absent_faces`), or None.
     """
     h, w = depth.shape
     valid = depth > 0
+    if absent is not None:
+        valid &= ~absent[np.maximum(face_ids, 0)]
     # grazing angles: incidence between the viewing ray and the surface normal
     if noise.grazing_deg < 90.0:
         rays = pixel_rays(intr) if rays is None else rays

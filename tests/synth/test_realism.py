@@ -191,8 +191,22 @@ def test_cadret_synth_realism_end_to_end(realdata, protocol_cads, tmp_path, caps
         assert 0.0 <= auc["mean"] <= 1.0 and len(auc["folds"]) == auc["k"] * auc["repeats"], name
     for cat, n in rep["categories"].items():
         assert n["simulated"] <= 2 * n["real"], cat  # --per-real caps each category
+    prof = rep["height_profile"]
+    assert set(prof) == {"real", "simulated_gt", "simulated_fitted", "real_instance", "simulated_fitted_instance"}
+    assert all(len(p) == 32 for p in prof.values())
+    assert prof["real_instance"][0] == prof["real_instance"][-1] == 0.0  # an instance never reaches the padding
     assert main(["synth", "realism", "--cads", str(protocol_cads), "--realdata", str(tmp_path / "none")]) == 2
     assert "no ScanNet scene" in capsys.readouterr().err
+
+
+def test_height_profile_is_the_mean_share_of_each_up_layer():
+    from synth.scans.realism import height_profile
+
+    a = np.zeros((4, 4, 4), bool)
+    a[:, 0, :] = True  # a full floor layer
+    b = np.zeros((4, 4, 4), bool)
+    b[0, 3, 0] = True  # one voxel of the top layer
+    assert height_profile([a, b]) == [0.5, 0.0, 0.0, round(1 / 32, 4)]
 
 
 def test_instance_crop_keeps_the_instances_faces_and_drops_a_neighbour():

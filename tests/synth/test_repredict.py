@@ -250,16 +250,18 @@ def _instance_points(scene_dir: Path, object_id: int) -> np.ndarray:
     return verts[np.isin(segs, own)]
 
 
-@pytest.mark.parametrize("heading", ["nearest", "canonical"])
-def test_fitted_boxes_enclose_the_instance_points_at_minimal_floor_area(tiny_seen_scans, tmp_path, heading):
+@pytest.mark.parametrize(("heading", "bottom"), [("nearest", "points"), ("canonical", "floor")])
+def test_fitted_boxes_enclose_the_instance_points_at_minimal_floor_area(tiny_seen_scans, tmp_path, heading, bottom):
     from readers.crops import read_crops
-    from synth.scans.repredict import repredict_scans
+    from synth.scans.repredict import TO_FLOOR, repredict_scans
 
     out = tmp_path / heading
-    repredict_scans(tiny_seen_scans, out, splits=("train", "val", "test"), boxes="fitted", heading=heading)
+    repredict_scans(tiny_seen_scans, out, splits=("train", "val", "test"), boxes="fitted", heading=heading,
+                    bottom=bottom)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["predicted"]["box_source"] == "fitted" and manifest["predicted"]["fitted_heading"] == heading
-    checked = 0
+    assert manifest["predicted"]["fitted_bottom"] == bottom
+    checked = grounded = 0
     for split in ("train", "val", "test"):
         src = read_crops(tiny_seen_scans / "crops" / f"{split}.npz")
         new = read_crops(out / "crops" / f"{split}.npz")
@@ -271,8 +273,16 @@ def test_fitted_boxes_enclose_the_instance_points_at_minimal_floor_area(tiny_see
             np.testing.assert_allclose(box.rotation[:, 1], [0, 0, 1], atol=1e-9)  # upright
             local = box.world_to_box(pts)
             assert np.all(np.abs(local) <= box.extents / 2 + 1e-6)  # encloses every point
-            # tight: every face of the box touches a point
-            np.testing.assert_allclose(np.abs(local).max(0), box.extents / 2, atol=1e-6)
+            # tight: every face of the box touches a point, but with "floor" the bottom of a box
+            # whose lowest point is within TO_FLOOR of the floor, which lies on the floor (z = 0)
+            low = float(pts[:, 2].min())
+            on_floor = bottom == "floor" and 0 < low < TO_FLOOR
+            reach = np.maximum(local.max(0), -local.min(0))
+            np.testing.assert_allclose(reach, box.extents / 2, atol=1e-6)
+            bottom_z = box.center[2] - box.extents[1] / 2
+            assert bottom_z == pytest.approx(0.0 if on_floor else low, abs=1e-6)
+            np.testing.assert_allclose(local[:, 1].max(), box.extents[1] / 2, atol=1e-6)
+            grounded += on_floor
             # minimal floor area against a brute-force sweep of headings (1-degree steps)
             fl = pts[:, :2]
             areas = []
@@ -287,9 +297,12 @@ def test_fitted_boxes_enclose_the_instance_points_at_minimal_floor_area(tiny_see
                 assert box.extents[0] >= box.extents[2] - 1e-9  # the fit's canonical heading
             checked += 1
     assert checked >= 10
+    assert (grounded > 0) == (bottom == "floor")  # the simulator's objects stand on its floor
     stats = manifest["predicted"]["stats"]["test"]
     assert stats["no_points_gt_box_kept"] == 0 and stats["empty_crops"] == 0
     with pytest.raises(ValueError, match="boxes"):
         repredict_scans(tiny_seen_scans, tmp_path / "x", boxes="guessed")
     with pytest.raises(ValueError, match="heading"):
         repredict_scans(tiny_seen_scans, tmp_path / "x", boxes="fitted", heading="front")
+    with pytest.raises(ValueError, match="bottom"):
+        repredict_scans(tiny_seen_scans, tmp_path / "x", boxes="fitted", bottom="ceiling")

@@ -19,6 +19,7 @@ from synth.scans.room import (
 from synth.scans.sensor import (
     Intrinsics,
     NoiseModel,
+    absent_faces,
     apply_noise,
     axial_sigma,
     look_at,
@@ -152,3 +153,31 @@ def test_layout_is_deterministic_and_labels_points():
     pts = np.array([[1.0, 1.0, 0.0], [0.01, 1.0, 1.5], a.objects[0].box.center])
     lab = label_points(pts, a)
     assert lab[0] in (FLOOR, a.objects[0].index) and lab[1] == WALL and lab[2] == a.objects[0].index
+
+
+def test_patch_dropout_drops_whole_cells_of_surface_and_nothing_else():
+    m = _wall(2.0, size=4.0).subdivide_to_size(0.1)
+    depth, fid = render_depth(m.vertices, m.faces, INTR, _camera_pose())
+    clean = NoiseModel.none()
+    rng = np.random.default_rng(3)
+    assert absent_faces(m.vertices, m.faces, clean, rng) is None
+    assert rng.random() == np.random.default_rng(3).random()  # no draw when off: streams unchanged
+    noise = NoiseModel(axial=False, lateral_px=0.0, quantise=False, edge_dropout=0.0,
+                       random_dropout=0.0, patch_dropout=0.4, patch_size=0.5)
+    absent = absent_faces(m.vertices, m.faces, noise, np.random.default_rng(4))
+    out = apply_noise(depth, fid, m.face_normals, _camera_pose(), INTR, noise, np.random.default_rng(5),
+                      absent=absent)
+    seen = fid >= 0
+    # exactly the pixels of absent faces are lost, the others keep their depth
+    assert np.array_equal(out[seen] == 0, absent[fid[seen]])
+    np.testing.assert_allclose(out[seen & (out > 0)], 2.0, atol=1e-4)
+    # faces are dropped by cell: every face of a cell shares its fate
+    centroids = m.vertices[m.faces].mean(axis=1)
+    offset = np.random.default_rng(4).uniform(0.0, 0.5, 3)
+    cells = np.floor((centroids + offset) / 0.5).astype(np.int64)
+    fate: dict = {}
+    for c, a in zip(map(tuple, cells), absent, strict=True):
+        assert fate.setdefault(c, a) == a
+    assert 0.1 < np.mean(list(fate.values())) < 0.7  # 64 cells of the 4 m wall at p = 0.4
+    with pytest.raises(ValueError, match="patch_dropout"):
+        NoiseModel(patch_dropout=1.0)
