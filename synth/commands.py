@@ -111,7 +111,7 @@ def register_realism(sub: argparse._SubParsersAction) -> None:
                    help="real sample folder holding scannet/scene0000_00 (default: ../shared/realdata)")
     p.add_argument("--scenes", type=int, default=24, help="simulated scenes (default 24)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes, subsampling and folds (default 0)")
-    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes"), default="default",
+    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes", "coarse"), default="default",
                    help="simulator preset (default: default)")
     p.add_argument("--fitted-bottom", choices=("floor", "points"), default="floor",
                    help="simulated fitted boxes reach the floor as a real segment does (default), or "

@@ -20,7 +20,7 @@ def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=("seen", "unseen"), default="seen")
     p.add_argument("--boxes", choices=("gt", "predicted"), default="gt",
                    help="crop with ground-truth boxes or detector-like perturbed boxes")
-    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes"), default="default",
+    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes", "coarse"), default="default",
                    help="tiny: seconds; default: the shipped data; cluttered: default + denser furniture "
                         "and clutter (docs/SCANS.md, Sim-to-real)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")

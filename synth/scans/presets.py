@@ -71,4 +71,7 @@ PRESETS: dict[str, ScanConfig] = {
 }
 # default + materials the sensor cannot read: a fifth of the 15 cm cells of space leave holes
 PRESETS["holes"] = ScanConfig(noise=NoiseModel(patch_dropout=0.2, patch_size=0.15))
-DEFAULT_SCENES = {"tiny": 4, "default": 2100, "cluttered": 2100, "holes": 2100}
+# default fused in 4 cm voxels: each voxel averages more of the 24 frames' noisy depths, as real
+# scans average thousands (docs/EXPERIMENTS.md, "steering the simulator by its domain gap")
+PRESETS["coarse"] = ScanConfig(voxel_size=0.04)
+DEFAULT_SCENES = {"tiny": 4, "default": 2100, "cluttered": 2100, "holes": 2100, "coarse": 2100}
