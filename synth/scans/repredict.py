@@ -73,9 +73,10 @@ def segment_box(points: np.ndarray, bottom: str = "floor") -> OrientedBox:
     (Z up, floor at z = 0).
 
     bottom "floor": a box whose lowest point lies within TO_FLOOR of the floor is extended down to
-    it. A real ScanNet segment of an object standing on the floor reaches the floor (bottoms within
-    2 cm on scene0000_00, docs/EXPERIMENTS.md), but the simulator labels no vertex below 2 cm as an
-    object's, which would leave the floor a voxel under every fitted box. "points": the points' box.
+    it. A real ScanNet segment of an object standing on the floor reaches the floor (the median box
+    bottom of scene0000_00 is 1.2 cm above it: `cadret synth realism`'s `bottom_above_floor`), but
+    the simulator labels no vertex below 2 cm as an object's, which would leave the floor a voxel
+    under every fitted box. "points": the points' box.
     """
     from readers.scannet import minimal_area_box
 
