@@ -22,7 +22,8 @@ def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="crop with ground-truth boxes or detector-like perturbed boxes")
     p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes", "coarse"), default="default",
                    help="tiny: seconds; default: the shipped data; cluttered: default + denser furniture "
-                        "and clutter (docs/SCANS.md, Sim-to-real)")
+                        "and clutter; holes: default + materials the sensor cannot read; coarse: default "
+                        "fused in 4 cm voxels (docs/SCANS.md, Sim-to-real)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     p.set_defaults(func=_run)
     return p

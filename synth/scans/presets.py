@@ -68,10 +68,10 @@ PRESETS: dict[str, ScanConfig] = {
     "cluttered": ScanConfig(room=RoomConfig(
         clearance=0.01, p_side_by_side=0.4, side_gap=(0.0, 0.02), clutter=(4, 10),
         p_clutter_by_object=0.8, items=(3, 8), items_per_m2=2.0, item_max=(0.6, 0.45, 0.6))),
+    # default + materials the sensor cannot read: a fifth of the 15 cm cells of space leave holes
+    "holes": ScanConfig(noise=NoiseModel(patch_dropout=0.2, patch_size=0.15)),
+    # default fused in 4 cm voxels: each voxel averages more of the 24 frames' noisy depths, as
+    # real scans average thousands (docs/EXPERIMENTS.md, "steering the simulator by its domain gap")
+    "coarse": ScanConfig(voxel_size=0.04),
 }
-# default + materials the sensor cannot read: a fifth of the 15 cm cells of space leave holes
-PRESETS["holes"] = ScanConfig(noise=NoiseModel(patch_dropout=0.2, patch_size=0.15))
-# default fused in 4 cm voxels: each voxel averages more of the 24 frames' noisy depths, as real
-# scans average thousands (docs/EXPERIMENTS.md, "steering the simulator by its domain gap")
-PRESETS["coarse"] = ScanConfig(voxel_size=0.04)
 DEFAULT_SCENES = {"tiny": 4, "default": 2100, "cluttered": 2100, "holes": 2100, "coarse": 2100}
