@@ -45,6 +45,7 @@ def configured(base, assignments: list[str]):
 def main(argv: list[str] | None = None) -> int:
     from synth.scans.presets import PRESETS
     from synth.scans.realism import run_report
+    from synth.scans.repredict import FITTED_BOTTOMS
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cads", required=True)
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--base", default="default", help="preset the variants change (default: default)")
     p.add_argument("--variant", nargs="+", action="append", required=True, metavar=("NAME", "FIELD=VALUE"),
                    help="a name, then the fields it changes (none: the base preset itself)")
-    p.add_argument("--fitted-bottom", choices=("floor", "points"), default="floor",
+    p.add_argument("--fitted-bottom", choices=FITTED_BOTTOMS, default="floor",
                    help="the simulated fitted boxes' bottom (synth.scans.repredict.segment_box)")
     p.add_argument("--json")
     args = p.parse_args(argv)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from synth.scans.commands import register_predicted, register_scans
+from synth.scans.commands import FITTED_BOTTOMS, PRESET_NAMES, register_predicted, register_scans
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -111,9 +111,9 @@ def register_realism(sub: argparse._SubParsersAction) -> None:
                    help="real sample folder holding scannet/scene0000_00 (default: ../shared/realdata)")
     p.add_argument("--scenes", type=int, default=24, help="simulated scenes (default 24)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes, subsampling and folds (default 0)")
-    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes", "coarse"), default="default",
+    p.add_argument("--preset", choices=PRESET_NAMES, default="default",
                    help="simulator preset (default: default)")
-    p.add_argument("--fitted-bottom", choices=("floor", "points"), default="floor",
+    p.add_argument("--fitted-bottom", choices=FITTED_BOTTOMS, default="floor",
                    help="simulated fitted boxes reach the floor as a real segment does (default), or "
                         "stop at the object's lowest point (the report before 2026-12-25)")
     p.add_argument("--per-real", type=int, default=4,

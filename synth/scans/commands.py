@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+# the names of `presets.PRESETS` and `repredict.FITTED_BOTTOMS`, here so that parsing the command
+# line does not import the simulator (a test keeps them equal)
+PRESET_NAMES = ("tiny", "default", "cluttered", "holes", "coarse")
+FITTED_BOTTOMS = ("floor", "points")
+
 
 def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Adds the `scans` verb to the `cadret synth` sub-parsers and returns its parser."""
@@ -20,7 +25,7 @@ def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=("seen", "unseen"), default="seen")
     p.add_argument("--boxes", choices=("gt", "predicted"), default="gt",
                    help="crop with ground-truth boxes or detector-like perturbed boxes")
-    p.add_argument("--preset", choices=("tiny", "default", "cluttered", "holes", "coarse"), default="default",
+    p.add_argument("--preset", choices=PRESET_NAMES, default="default",
                    help="tiny: seconds; default: the shipped data; cluttered: default + denser furniture "
                         "and clutter; holes: default + materials the sensor cannot read; coarse: default "
                         "fused in 4 cm voxels (docs/SCANS.md, Sim-to-real)")
@@ -69,7 +74,7 @@ def register_predicted(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fitted-heading", choices=("nearest", "canonical"), default="canonical",
                    help="with --boxes fitted: the fit's canonical heading, front unknown as in a real "
                         "query (default), or its quarter turn nearest the ground truth's (training)")
-    p.add_argument("--fitted-bottom", choices=("floor", "points"), default="floor",
+    p.add_argument("--fitted-bottom", choices=FITTED_BOTTOMS, default="floor",
                    help="with --boxes fitted: a box within 10 cm of the floor reaches down to it, as a "
                         "real segment of an object on the floor does (default), or the points' own "
                         "bottom (the fitted boxes before 2026-12-25)")

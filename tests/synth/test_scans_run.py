@@ -211,3 +211,12 @@ def test_command_line(protocol_cads, tmp_path):
     assert (tmp_path / "cli" / "manifest.json").is_file()
     with pytest.raises(FileExistsError):
         args.func(args)  # a finished output is never overwritten
+
+
+def test_the_command_lines_offer_exactly_the_simulators_presets_and_fitted_bottoms():
+    from synth.scans.commands import FITTED_BOTTOMS, PRESET_NAMES
+    from synth.scans.presets import PRESETS
+    from synth.scans.repredict import FITTED_BOTTOMS as BOTTOMS
+
+    assert sorted(PRESET_NAMES) == sorted(PRESETS)
+    assert FITTED_BOTTOMS == BOTTOMS
