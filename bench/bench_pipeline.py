@@ -55,7 +55,8 @@ def bodies(db: Path) -> dict[str, dict]:
 
 
 def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1) -> tuple[float, float]:
-    """Returns (p50 ms, p99 ms) of rank_candidates over 4 headings and ``n`` candidates."""
+    """Returns (p50 ms, p99 ms) of rank_candidates over 4 headings and ``n`` candidates, for a
+    box 1 m across (the real-size term on, as for a points query)."""
     from index.rerank import BOX_SEARCH, Ranking, rank_candidates
     from index.store import IndexStore
 
@@ -70,7 +71,7 @@ def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1) ->
         _, cand = index.search(emb, n)
         t = time.perf_counter()
         rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand,
-                        Ranking(5, n, box_scales=BOX_SEARCH[box_search]))
+                        Ranking(5, n, box_scales=BOX_SEARCH[box_search]), 1.0)
         times.append(time.perf_counter() - t)
     a = np.asarray(times[10:]) * 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))

@@ -71,7 +71,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--floor-layers", type=int, default=None,
@@ -97,7 +97,9 @@ def main() -> int:
         EXCESS,
         FLOOR_LAYERS,
         HEADING_TURNS,
+        SIZE_TAU,
         Ranking,
+        box_size,
         rank_candidates,
     )
     from model.checkpoint import load_checkpoint
@@ -115,7 +117,8 @@ def main() -> int:
         return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1) / np.sqrt(len(parts))
 
     cads = embed_views(encoders, bench.cad_occupancy, bench.cad_scale)
-    index = database_index(bench.cad_ids, bench.cad_categories, bench.cad_occupancy, bench.cad_scale, cads)
+    index = database_index(bench.cad_ids, bench.cad_categories, bench.cad_occupancy, bench.cad_scale, cads,
+                           bench.cad_metric_extents)
     print(f"{args.split}: {bench.num_queries} queries, {bench.num_cads} CADs, {args.checkpoint}"
           f"{' + ' + str(args.ensemble) if args.ensemble else ''}, tta {args.tta}")
 
@@ -147,14 +150,14 @@ def main() -> int:
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
                  extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
-                 floor=None):
+                 floor=None, size_tau=SIZE_TAU):
         floor = (FLOOR_LAYERS if args.floor_layers is None else args.floor_layers) if floor is None else floor
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
                           heading_by="cosine" if heading_by == "cosine" else "score",
                           box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes), excess=excess,
-                          floor_layers=floor)
+                          floor_layers=floor, size_tau=size_tau)
         scores = np.empty((bench.num_queries, bench.num_cads), dtype=np.float32)
         recall = []
         t0 = time.perf_counter()
@@ -185,7 +188,7 @@ def main() -> int:
                 g = np.stack([shift_grid(h, dx, dz) for h in g for dx, dz in shifts])
                 sc, e = np.repeat(sc, len(shifts), axis=0), np.repeat(e, len(shifts), axis=0)
                 rows = np.repeat(rows, len(shifts), axis=0)
-            ranked = rank_candidates(index, g, sc, e, rows, ranking)
+            ranked = rank_candidates(index, g, sc, e, rows, ranking, box_size(bench.query_sizes[i]))
             row_scores = best.copy()
             row_scores[ranked.rows] = 2.0 + ranked.score
             scores[i] = row_scores
@@ -195,7 +198,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor} size {size_tau}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -236,6 +239,7 @@ def main() -> int:
                   dict(served, boxes=BOX_SEARCH[4], shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])],
         "excess": [dict(served, excess=w) for w in (1.0, 0.75, 0.5, 0.35, 0.25, 0.0)],
         "floor": [dict(served, floor=n) for n in (0, 2, 3, 4)],
+        "size": [dict(served, size_tau=t) for t in (None, 2.0, 1.5, 1.0, 0.7, 0.5)],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),

@@ -206,7 +206,8 @@ def encode_object(obj: Mapping, name: str = "objects[0]") -> dict:
 
 def encode_request(objects: Sequence[Mapping], top_k: int = 5, **options: Any) -> dict:
     """Returns the ``POST /retrieve`` body of ``objects``; ``options`` are the request's other
-    fields (``categories``, ``exclude``, ``heading_search``, ``box_search``, ``rerank``, ``min_score``)."""
+    fields (``categories``, ``exclude``, ``heading_search``, ``box_search``, ``rerank``, ``real_size``,
+    ``min_score``)."""
     if isinstance(objects, Mapping) or not isinstance(objects, Sequence):
         raise ValueError("objects: expected a list of objects")
     body = {"objects": [encode_object(o, f"objects[{i}]") for i, o in enumerate(objects)], "top_k": top_k}

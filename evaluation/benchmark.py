@@ -21,6 +21,7 @@ import numpy as np
 
 from readers.crops import ScanCrops, crop_path, read_crop_keys, read_crops
 from readers.scans_manifest import box_kind
+from readers.shapenet import read_metric_extents_of
 from readers.splits import Splits, read_splits, splits_path
 
 
@@ -45,6 +46,12 @@ class Benchmark:
     cad_scale: np.ndarray
     queries: ScanCrops
     ground_truth: list[list[int]]
+    cad_metric_extents: np.ndarray | None = None  # (C, 3) real sizes in metres, NaN where unknown
+
+    @property
+    def query_sizes(self) -> np.ndarray:
+        """(Q,) the diagonal of each query's box in metres (what the re-rank's size term reads)."""
+        return np.linalg.norm(np.asarray(self.queries.box_extents, np.float64), axis=1)
 
     @property
     def num_queries(self) -> int:
@@ -210,7 +217,9 @@ def load_benchmark(
         cad_scale=scale,
         queries=queries,
         ground_truth=gt,
+        cad_metric_extents=read_metric_extents_of(catalog),
     )
+
 
 
 def subset_queries(benchmark: Benchmark, count: int, seed: int = 0) -> Benchmark:

@@ -104,6 +104,9 @@ def register(subparsers) -> None:
                    "0: every layer)")
     r.add_argument("--cosine-weight", type=float, default=None,
                    help="share of the cosine in a re-ranked score (default: the service's)")
+    r.add_argument("--size-tau", type=float, default=None,
+                   help="re-ranking: width of the real-size agreement of box and CAD (default: the service's; "
+                   "0: sizes not compared)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",
                    help="each CAD's heading by its re-rank score (the service) or by cosine")
     r.add_argument("--threads", type=int, default=2)

@@ -88,6 +88,7 @@ class RealQuery:
     occupancy: np.ndarray
     scale: np.ndarray
     points: int
+    size: float = float("nan")  # the box diagonal in metres
 
 
 CROPS = ("box", "instance")
@@ -129,6 +130,7 @@ def scene_queries(realdata: Path, resolution: int = 32, crop: str = "box") -> tu
             object_id=inst.object_id, label=label,
             synset=map_label(label, labels), occupancy=np.asarray(grid.occupancy, dtype=bool),
             scale=np.asarray(grid.scale, dtype=np.float32), points=len(pts),
+            size=float(np.linalg.norm(box.extents)),
         ))
     return out, {"scene": SCENE, "axis_alignment": align.tolist(), "instances": len(out), "crop": crop}
 
@@ -169,16 +171,18 @@ def teacher_ranking(q_occ: np.ndarray, q_scale: np.ndarray, databases: list, hea
 def real_database(cads_dir: Path, realdata: Path, voxel_cache: Path | None, resolution: int = 32) -> SimpleNamespace:
     """Returns the database real instances are retrieved from: the CADs of ``cads_dir`` and the
     real ShapeNet models of ``realdata`` (ids prefixed "real:"), as ``ids``, ``categories``,
-    ``occupancy``, ``scale`` arrays and the two ``parts`` (``model.data.CadDatabase``)."""
+    ``occupancy``, ``scale``, ``metric_extents`` arrays and the two ``parts`` (``model.data.CadDatabase``)."""
     from model.data import load_cad_database
+    from readers.shapenet import read_catalog, read_metric_extents_of
 
     main = load_cad_database(cads_dir, voxel_cache, resolution=resolution)
     real = load_cad_database(realdata / "shapenet-v2", voxel_cache, resolution=resolution)
+    sizes = [read_metric_extents_of(read_catalog(d)) for d in (cads_dir, realdata / "shapenet-v2")]
     return SimpleNamespace(
         ids=list(main.ids) + [f"real:{i}" for i in real.ids],
         categories=np.concatenate([main.categories, real.categories]),
         occupancy=np.concatenate([main.occupancy, real.occupancy]),
-        scale=np.concatenate([main.scale, real.scale]), parts=(main, real))
+        scale=np.concatenate([main.scale, real.scale]), metric_extents=np.concatenate(sizes), parts=(main, real))
 
 
 def scored_queries(queries: list[RealQuery], categories: np.ndarray) -> list[RealQuery]:
@@ -192,7 +196,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
               heading_by: str = "score", box_search: int = 1, cosine_weight: float | None = None,
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
               teacher_shells: bool = False, depth: int = DEPTH, excess: float | None = None,
-              floor_layers: int | None = None) -> dict:
+              floor_layers: int | None = None, size_tau: float | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -200,15 +204,18 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each.
     With ``teacher`` (a proxy source) the brute-force proxy ranks instead (``teacher_ranking``), and
     no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
-    ``scene_queries``'."""
+    ``scene_queries``'. ``size_tau``: the re-rank's real-size width (None: the service's; 0: off)."""
     from evaluation.baselines.rerank import database_index, ranked_rows
-    from index.rerank import EXCESS, FLOOR_LAYERS, RERANK
+    from index.rerank import EXCESS, FLOOR_LAYERS, RERANK, SIZE_TAU
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
     rerank = RERANK if rerank is None else rerank
     excess = EXCESS if excess is None else excess
     floor_layers = FLOOR_LAYERS if floor_layers is None else floor_layers
+    if size_tau is not None and not size_tau >= 0:
+        raise ValueError(f"`size_tau` must be >= 0 (0: off), got {size_tau!r}")
+    size_tau = SIZE_TAU if size_tau is None else (size_tau or None)
     if isinstance(floor_layers, bool) or not isinstance(floor_layers, int) or floor_layers < 0:
         raise ValueError(f"`floor_layers` must be an int >= 0, got {floor_layers!r}")
     if depth < 5:
@@ -230,11 +237,13 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         ranked = teacher_ranking(q_occ, q_scale, [main, real], headings, teacher, proxy_cache, teacher_shells, depth)
     else:
         cad_emb = embed_numpy(loaded.encoder, occ, scale, device="cpu")
-        index = database_index(ids, cats, occ, scale, cad_emb)
+        index = database_index(ids, cats, occ, scale, cad_emb, db.metric_extents)
         ranked = [r.rows[:depth] for r, _ in ranked_rows(loaded.encoder, index, q_occ, q_scale, headings, rerank, depth,
                                                    heading_by=heading_by, box_search=box_search,
                                                    cosine_weight=cosine_weight, excess=excess,
-                                                   floor_layers=floor_layers)]
+                                                   floor_layers=floor_layers,
+                                                   sizes=np.array([q.size for q in queries]),
+                                                   size_tau=size_tau)]
     top5 = [r[:5] for r in ranked]
     rows = []
     for i, q in enumerate(queries):
@@ -255,7 +264,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
         **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
                                "cosine_weight": cosine_weight, "excess": excess,
-                               "floor_layers": floor_layers}),
+                               "floor_layers": floor_layers, "size_tau": size_tau}),
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -317,7 +326,7 @@ def run_cli(args) -> int:
                        box_search=args.box_search, cosine_weight=args.cosine_weight,
                        crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
                        teacher_shells=args.teacher_shells, depth=args.graded_depth, excess=args.excess,
-                       floor_layers=args.floor_layers)
+                       floor_layers=args.floor_layers, size_tau=args.size_tau)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

@@ -9,6 +9,7 @@ as the crop files store them.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -159,6 +160,19 @@ def packed_overlap(queries: np.ndarray, cads: np.ndarray, kind: str = "iou",
     if excess != 1.0:
         return inter / np.maximum(nc + excess * (nq - inter), 1)
     return inter / np.maximum(nq + nc - inter, 1)
+
+
+def size_agreement(query_size: float, cad_sizes: np.ndarray, tau: float) -> np.ndarray:
+    """Returns (C,) ``exp(-ln(d_q / d_c)^2 / tau^2)`` of real box diagonals in metres: 1 for the
+    same size, falling off with their ratio; 1 where a CAD's size is unknown (NaN). The log
+    ratio: a box twice the size is as far as one half the size."""
+    sizes = np.asarray(cad_sizes, np.float64)
+    if not (tau > 0) or not (math.isfinite(query_size) and query_size > 0):
+        raise ValueError(f"size_agreement needs tau > 0 and a finite query size > 0, got {tau}, {query_size}")
+    out = np.ones(sizes.shape)
+    known = np.isfinite(sizes) & (sizes > 0)
+    out[known] = np.exp(-np.log(query_size / sizes[known]) ** 2 / (tau * tau))
+    return out
 
 
 def scale_agreement(query_scales: np.ndarray, cad_scales: np.ndarray, tau: float) -> np.ndarray:

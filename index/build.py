@@ -180,7 +180,8 @@ def scan_catalog(root: Path | str, hasher: FileHasher | None = None, spec=None) 
         raise ValueError(f"`cad_root` {str(root)!r} holds no CAD model (ShapeNet v1/v2 layout)")
     hashes = [hasher.hash(e.mesh_path) for e in entries]
     hasher.save()
-    h = hashlib.sha256(f"cadret-catalog-v1 r{spec.resolution} p{spec.padding}\n".encode())
+    # v2: indexes of v1 predate the CADs' real sizes in the id map, and are rebuilt once
+    h = hashlib.sha256(f"cadret-catalog-v2 r{spec.resolution} p{spec.padding}\n".encode())
     for e, mh in zip(entries, hashes, strict=True):
         h.update(f"{e.cad_id}\t{e.category}\t{mh}\n".encode())
     return CatalogSnapshot(root=root, entries=entries, mesh_hashes=hashes, catalog_hash=h.hexdigest(),
@@ -241,7 +242,10 @@ class _PendingEmbeddings:
 
 
 def _cad_record(entry, voxels: CadVoxels, root: Path) -> CadRecord:
-    """Returns the index record of a catalog entry (mesh path relative to the catalog root)."""
+    """Returns the index record of a catalog entry (mesh path relative to the catalog root),
+    with the CAD's real size when its catalog gives one."""
+    from readers.shapenet import read_metric_extents
+
     return CadRecord(
         cad_id=entry.cad_id,
         synset=entry.synset,
@@ -250,6 +254,7 @@ def _cad_record(entry, voxels: CadVoxels, root: Path) -> CadRecord:
         mesh_path=_relative(entry.mesh_path, root),
         center=tuple(float(v) for v in voxels.center),  # type: ignore[arg-type]
         extents=tuple(float(v) for v in voxels.extents),  # type: ignore[arg-type]
+        metric_extents=read_metric_extents(entry.mesh_path),
     )
 
 

@@ -55,7 +55,8 @@ class CadRecord:
 
     ``center`` (3,) and ``extents`` (3,) are the axis-aligned bounding box of the
     normalised mesh (ARCHITECTURE.md, "The one normalisation"); ``mesh_path`` is relative to
-    the catalog root.
+    the catalog root; ``metric_extents`` the CAD's real-world size in metres when its catalog
+    gives one (``readers.shapenet.read_metric_extents``), else None.
     """
 
     cad_id: str
@@ -65,6 +66,7 @@ class CadRecord:
     mesh_path: str
     center: tuple[float, float, float]
     extents: tuple[float, float, float]
+    metric_extents: tuple[float, float, float] | None = None
 
     def to_json(self) -> dict:
         """Returns a JSON-ready dict (the id-map row persisted with the index)."""
@@ -76,6 +78,7 @@ class CadRecord:
             "mesh_path": self.mesh_path,
             "center": [float(v) for v in self.center],
             "extents": [float(v) for v in self.extents],
+            "metric_extents": None if self.metric_extents is None else [float(v) for v in self.metric_extents],
         }
 
     @classmethod
@@ -90,9 +93,29 @@ class CadRecord:
                 mesh_path=str(row["mesh_path"]),
                 center=tuple(float(v) for v in row["center"]),  # type: ignore[arg-type]
                 extents=tuple(float(v) for v in row["extents"]),  # type: ignore[arg-type]
+                metric_extents=None if row.get("metric_extents") is None  # absent in older id maps
+                else tuple(float(v) for v in row["metric_extents"]),  # type: ignore[arg-type]
             )
         except KeyError as exc:
             raise ValueError(f"id map row lacks field {exc.args[0]!r}") from None
+
+
+def metric_sizes(records: Sequence[CadRecord]) -> np.ndarray:
+    """Returns (N,) each CAD's real-world box diagonal in metres, what re-ranking compares a
+    query box's size with (``index.rerank``). A CAD without a size takes its category's median
+    over the CADs that have one (a ShapeNet model among sized procedural ones is judged as a
+    typical member of its class); NaN where no CAD of its category has a size (no size term)."""
+    sizes = np.array([np.nan if r.metric_extents is None else float(np.linalg.norm(r.metric_extents))
+                      for r in records], dtype=np.float64)
+    missing = np.isnan(sizes)
+    if missing.any() and not missing.all():
+        synsets = np.array([r.synset for r in records])
+        for synset in np.unique(synsets[missing]):
+            same = synsets == synset
+            known = sizes[same & ~missing]
+            if known.size:
+                sizes[same & missing] = np.median(known)
+    return sizes
 
 
 def resolve_index_type(index_type: str, count: int) -> str:
@@ -219,6 +242,7 @@ class CadIndex:
         )
         # (N, 3) unit-norm box proportions, as a query's scale vector
         self.scales = extents / np.maximum(np.linalg.norm(extents, axis=1, keepdims=True), 1e-12)
+        self.metric_sizes = metric_sizes(self.records)
         self.grids: np.ndarray | None = None
         self.grid_counts: np.ndarray | None = None  # (N,) occupied voxels of each grid
         if grids is not None:

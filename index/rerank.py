@@ -4,7 +4,8 @@ An object is searched under H headings (quarter turns of its box about +Y). Its 
 the union of the rows FAISS returned for each heading; each keeps its best heading. Without
 re-ranking they are ordered by the embedding cosine; with it the ``rerank`` best by cosine are
 re-scored by grid overlap times box-proportion agreement (``geometry.overlap``), which needs
-nothing but the query grid and the CAD grids the index holds (both as surface shells). The service
+nothing but the query grid and the CAD grids the index holds (both as surface shells), and, when
+the query's box is in metres and the CADs have real sizes, by the agreement of the two sizes. The service
 (``service.query.retrieve``) and the evaluation (``evaluation.baselines.rerank``) both rank
 through ``rank_candidates``.
 """
@@ -24,6 +25,7 @@ from geometry.overlap import (
     resize_grid,
     resize_scale,
     scale_agreement,
+    size_agreement,
     surface_shell,
 )
 from index.store import prefetch_rows
@@ -53,6 +55,25 @@ def floor_layers(padding: int) -> int:
 
 FLOOR_LAYERS = floor_layers(DEFAULT_GRID.padding)
 """``floor_layers`` of the default grid (padding 2): 3; 0 reads every layer."""
+
+SIZE_TAU = 1.0
+"""Width of the real-size agreement ``exp(-ln(d_q / d_c)^2 / tau^2)`` of box diagonals that
+multiplies a re-ranked score's geometry part (``geometry.overlap.size_agreement``); None: off.
+Wide on purpose: a scanned box is smaller than its object where the scan is partial, and the
+right CAD's own size is only its category's (docs/EXPERIMENTS.md, "Real size in the re-rank")."""
+
+SIZE_RANGE = (0.03, 15.0)
+"""Box diagonals (metres) whose size is compared: outside, the coordinates are most likely in
+other units (centimetres, millimetres), where every CAD would look equally wrong."""
+
+
+
+def box_size(diagonal: float) -> float | None:
+    """The size the re-rank compares for a box of this diagonal (metres): itself inside
+    ``SIZE_RANGE``, else None (not compared)."""
+    d = float(diagonal)
+    return d if SIZE_RANGE[0] <= d <= SIZE_RANGE[1] else None
+
 
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
@@ -90,6 +111,7 @@ class Ranking:
     box_scales: tuple[tuple[float, float, float], ...] = BOX_SCALES  # re-ranked boxes per heading
     excess: float = EXCESS  # weight of query voxels no CAD surface explains in the "iou" union
     floor_layers: int = FLOOR_LAYERS  # bottom layers of both grids the overlap does not read
+    size_tau: float | None = SIZE_TAU  # real-size agreement width; None: sizes not compared
 
 
 @dataclass(frozen=True)
@@ -137,7 +159,7 @@ def _best_heading(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
 
 
 def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np.ndarray,
-                    rows: np.ndarray, ranking: Ranking) -> Ranked:
+                    rows: np.ndarray, ranking: Ranking, size: float | None = None) -> Ranked:
     """Returns the ranked matches of one object searched under each of its H headings.
 
     Args:
@@ -146,11 +168,14 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
         embeddings: (H, E) their unit embeddings.
         rows: (H, n) the learned candidates of each heading (-1 where filters left fewer).
         ranking: how many to keep and re-rank.
+        size: the diagonal of the object's box in metres; None when the box is not metric (a
+            voxel grid sent without one): then sizes are not compared.
 
     Each CAD keeps its best heading: by the re-rank score when re-ranked (ties by cosine), by
     the cosine otherwise. The order is by score, then cosine, then index row. A re-ranked
-    score is ``(1 - cosine_weight) geometry + cosine_weight cosine`` (cosine clipped to [0, 1]).
-    When re-ranking, each heading is also scored in the boxes of ``ranking.box_scales``
+    score is ``(1 - cosine_weight) geometry x size + cosine_weight cosine`` (cosine clipped to
+    [0, 1]; size the real-size agreement, 1 without ``size`` or ``ranking.size_tau``; the
+    reported ``geometry`` leaves it out, so confidence keeps its calibration). When re-ranking, each heading is also scored in the boxes of ``ranking.box_scales``
     (``geometry.overlap.resize_grid``), and a CAD keeps its best heading and box.
     """
     boxes = len(ranking.box_scales)
@@ -160,7 +185,8 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
         scales = np.stack([resize_scale(s, f) for s in scales for f in ranking.box_scales]).astype(np.float32)
         embeddings = np.repeat(embeddings, boxes, axis=0)
         rows = np.repeat(np.asarray(rows), boxes, axis=0)
-        ranked = rank_candidates(index, grids, scales, embeddings, rows, replace(ranking, box_scales=((1.0, 1.0, 1.0),)))
+        ranked = rank_candidates(index, grids, scales, embeddings, rows, replace(ranking, box_scales=((1.0, 1.0, 1.0),)),
+                                 size)
         return Ranked(ranked.rows, ranked.heading // boxes, ranked.score, ranked.similarity, ranked.geometry,
                       ranked.heading % boxes)
     rows = np.asarray(rows)
@@ -175,7 +201,10 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
         cand, cosines = cand[keep], cosines[:, keep]
         geometry = geometry_scores(index, cand, grids, scales, ranking)  # (H, C)
         w = ranking.cosine_weight
-        scores = (1.0 - w) * geometry + w * np.clip(cosines, 0.0, 1.0)
+        sized = geometry
+        if size is not None and ranking.size_tau is not None:
+            sized = geometry * size_agreement(size, index.metric_sizes[cand], ranking.size_tau)[None]
+        scores = (1.0 - w) * sized + w * np.clip(cosines, 0.0, 1.0)
         heading = _best_heading(cosines, scores) if ranking.heading_by == "cosine" else _best_heading(scores, cosines)
         cols = np.arange(cand.size)
         sim, geo, score = cosines[heading, cols], geometry[heading, cols], scores[heading, cols]

@@ -18,10 +18,15 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 _SYNSET_RE = re.compile(r"^\d{8}$")
 V2_MESH = Path("models") / "model_normalized.obj"
 V1_MESH = Path("model.obj")
 _MESH_NAMES = (str(V2_MESH), str(V1_MESH))  # what read_catalog looks for, v2 first
+SIZE_SIDECAR = "model_normalized.params.json"
+"""The file beside a v2 mesh whose ``metric_extents`` field gives the CAD's real-world size
+(the procedural generator writes it; any catalog may add one)."""
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,37 @@ def read_catalog(root: str | os.PathLike) -> list[CadEntry]:
                     break
     entries.sort(key=lambda e: e.cad_id)
     return entries
+
+
+def read_metric_extents(mesh_path: str | os.PathLike) -> tuple[float, float, float] | None:
+    """Returns a CAD's real-world box size in metres, [x, y (up), z] of its normalised frame,
+    from the ``metric_extents`` field of the ``SIZE_SIDECAR`` beside its mesh; None when the
+    file or the field is absent, or is not three finite numbers > 0 (ShapeNetCore gives no
+    sizes: such a CAD's size is unknown, not an error). Read at index build, not per query."""
+    path = Path(mesh_path).with_name(SIZE_SIDECAR)
+    try:
+        value = json.loads(path.read_text(encoding="utf-8")).get("metric_extents")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(value, list) or len(value) != 3:
+        return None
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return None
+    if not all(v > 0 and v < float("inf") for v in out):
+        return None
+    return out  # type: ignore[return-value]
+
+
+def read_metric_extents_of(entries) -> np.ndarray:
+    """(C, 3) the real sizes of catalog ``entries`` (``read_metric_extents``), NaN rows where none."""
+    out = np.full((len(entries), 3), np.nan)
+    for i, e in enumerate(entries):
+        size = read_metric_extents(e.mesh_path)
+        if size is not None:
+            out[i] = size
+    return out
 
 
 def model_folder(mesh_path: str | os.PathLike) -> Path:

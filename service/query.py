@@ -29,7 +29,17 @@ from geometry import (
 )
 from geometry.crop import CROP_SAMPLE_DENSITY
 from geometry.overlap import turn_grid, turn_scale
-from index.rerank import BOX_SEARCH, HEADING_TURNS, Ranked, Ranking, floor_layers, rank_candidates
+from index.rerank import (
+    BOX_SEARCH,
+    HEADING_TURNS,
+    SIZE_RANGE,
+    SIZE_TAU,
+    Ranked,
+    Ranking,
+    box_size,
+    floor_layers,
+    rank_candidates,
+)
 from readers.shapenet import resolve_category
 from service.batcher import SearchParams
 from service.errors import InvalidInputError, LimitExceededError
@@ -59,13 +69,20 @@ class QueryGrid:
 
     occupancy: (R, R, R) bool in the box frame; scale: (3,) float32 unit norm; box: the box the
     transforms place the CAD into; for a voxel query without a box, the grid's own frame:
-    centred, extents = scale, no rotation. warnings: what looked suspicious in the input.
+    centred, extents = scale, no rotation (``metric`` False: its size means nothing).
+    warnings: what looked suspicious in the input.
     """
 
     occupancy: np.ndarray
     scale: np.ndarray
     box: OrientedBox
     warnings: tuple[str, ...] = ()
+    metric: bool = True
+
+    def metric_size(self) -> float | None:
+        """The box diagonal the re-rank compares with the CADs' real sizes (metres), None when
+        the box is not a real one or lies outside ``index.rerank.SIZE_RANGE``."""
+        return box_size(np.linalg.norm(self.box.extents)) if self.metric else None
 
     @property
     def box_matrix(self) -> np.ndarray:
@@ -82,7 +99,7 @@ class QueryGrid:
             return self
         return QueryGrid(turn_grid(self.occupancy, quarter_turns),
                          turn_scale(self.scale, quarter_turns).astype(np.float32),
-                         self.box.turned(quarter_turns), self.warnings)
+                         self.box.turned(quarter_turns), self.warnings, self.metric)
 
 
 def _decode_b64(text: str, field: str) -> bytes:
@@ -213,7 +230,8 @@ def voxel_query(obj: VoxelObject, spec: GridSpec, field: str) -> QueryGrid:
                                 f"axes)", source)
     if box is None:
         # the grid's own frame: centred, unit diagonal (extents = scale), no rotation
-        box = OrientedBox(np.zeros(3), scale.astype(np.float64), np.eye(3))
+        return QueryGrid(occupancy=occ, scale=scale, box=OrientedBox(np.zeros(3), scale.astype(np.float64), np.eye(3)),
+                         metric=False)
     return QueryGrid(occupancy=occ, scale=scale, box=box)
 
 
@@ -465,7 +483,8 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     occ = np.stack([h.occupancy for h in headings])  # (Q H, R, R, R)
     scale = np.stack([h.scale for h in headings]).astype(np.float32)  # (Q H, 3)
     ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search],
-                      floor_layers=floor_layers(serving.manifest.padding))
+                      floor_layers=floor_layers(serving.manifest.padding),
+                      size_tau=SIZE_TAU if request.real_size else None)
     search = SearchParams(serving.index, max(request.top_k, request.rerank), allowed, excluded)
     emb, _, rows = await embed_and_search(serving.encoder, occ, scale, search)
     n = len(turns)
@@ -473,14 +492,25 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     for i, query in enumerate(queries):
         part = slice(i * n, (i + 1) * n)
         own = headings[part]
+        size = query.metric_size()
         ranked = rank_candidates(serving.index, np.stack([h.occupancy for h in own]),
-                                 np.stack([h.scale for h in own]), emb[part], rows[part], ranking)
+                                 np.stack([h.scale for h in own]), emb[part], rows[part], ranking, size)
         results.append({
             "matches": ranked_matches(serving.index, own, turns, ranked, request.min_score, ranking.box_scales),
             "confidence": object_confidence(ranked, confidence),
-            "warnings": list(query.warnings),
+            "warnings": list(query.warnings) + size_warnings(query, request, f"objects[{i}].box"),
         })
     return {"index_version": serving.version, "results": results}
+
+
+def size_warnings(query: QueryGrid, request: RetrieveRequest, field: str) -> list[str]:
+    """A warning when the object's box is real but too small or large to be read in metres."""
+    if not (request.real_size and request.rerank > 0 and query.metric) or query.metric_size() is not None:
+        return []
+    size = float(np.linalg.norm(query.box.extents))
+    return [f"{field}: the box is {size:.4g} across, outside the {SIZE_RANGE[0]}-{SIZE_RANGE[1]} m "
+            f"of real objects, so CAD sizes were not compared; send coordinates in metres, or "
+            f"`real_size: false` to silence this"]
 
 
 def object_confidence(ranked: Ranked, calibrate=None) -> float:

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, PrivateAttr, Tag, field_validator
 
-from index.rerank import RERANK
+from index.rerank import RERANK, SIZE_RANGE
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Quat = Annotated[list[float], Field(min_length=4, max_length=4)]
@@ -370,6 +370,13 @@ class RetrieveRequest(_Strict):
         description="boxes each heading is re-ranked in: 1 the box as given; 4 also 6% tighter "
         "along X, Z and both, for boxes fitted to scanned points, which come out looser than the "
         "object. Each CAD keeps its best box, reported as `box_scale`; only with `rerank` > 0",
+    )
+    real_size: bool = Field(
+        True, strict=True,
+        description="compare the size of the object's box, read in metres, with each CAD's real size "
+        "where the catalog gives one (a CAD without one counts as its category's median); re-ranked "
+        f"scores only. Off for a voxel object sent without a box, for a box whose diagonal lies outside "
+        f"{SIZE_RANGE[0]}-{SIZE_RANGE[1]} m (with a warning), and with false: for coordinates in other units",
     )
     min_score: float = Field(
         0.0, ge=0.0, le=1.0, description="drop matches whose `score` is below this threshold"

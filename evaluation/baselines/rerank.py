@@ -14,28 +14,33 @@ import time
 import numpy as np
 
 from evaluation.baselines.base import MethodResult
-from index.rerank import RERANK
+from index.rerank import RERANK, SIZE_TAU
 
 
-def database_index(cad_ids, categories, occupancy: np.ndarray, scale: np.ndarray, embeddings: np.ndarray):
+def database_index(cad_ids, categories, occupancy: np.ndarray, scale: np.ndarray, embeddings: np.ndarray,
+                   metric_extents: np.ndarray | None = None):
     """Returns a flat ``CadIndex`` of a CAD database held as arrays (solid grids): embeddings,
     bit-packed surface shells as the served index holds them, box proportions (the records'
-    extents; placements are not needed here)."""
+    extents; placements are not needed here) and real sizes ((C, 3), NaN rows where unknown)."""
     from geometry.overlap import pack_grids, surface_shell
     from index.faiss_index import CadIndex, CadRecord
 
+    sizes = [None] * len(cad_ids) if metric_extents is None else [
+        tuple(float(v) for v in m) if np.all(np.isfinite(m)) else None for m in metric_extents]
     records = [CadRecord(cad_id=str(c), synset=str(s), model_id=str(c).split("/")[-1], category=str(s),
-                         mesh_path="", center=(0.0, 0.0, 0.0), extents=tuple(float(v) for v in sc))
-               for c, s, sc in zip(cad_ids, categories, scale, strict=True)]
+                         mesh_path="", center=(0.0, 0.0, 0.0), extents=tuple(float(v) for v in sc), metric_extents=m)
+               for c, s, sc, m in zip(cad_ids, categories, scale, sizes, strict=True)]
     return CadIndex(embeddings, records, "flat", grids=pack_grids(surface_shell(occupancy)))
 
 
 def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headings: int, rerank: int,
                 top_k: int, batch_size: int = 64, heading_by: str = "score", box_search: int = 1,
                 cosine_weight: float | None = None, excess: float | None = None,
-                floor_layers: int | None = None):
+                floor_layers: int | None = None, sizes: np.ndarray | None = None, size_tau: float | None = SIZE_TAU):
     """Yields per query its ``index.rerank.Ranked`` and its embeddings under each heading: the
-    served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time."""
+    served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time.
+    ``sizes``: (Q,) the queries' box diagonals in metres (None: sizes not compared);
+    ``size_tau``: the size term's width (None: off)."""
     from geometry.overlap import turn_grid, turn_scale
     from index.rerank import (
         BOX_SEARCH,
@@ -44,6 +49,7 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
         FLOOR_LAYERS,
         HEADING_TURNS,
         Ranking,
+        box_size,
         rank_candidates,
     )
     from model.encoder import embed_numpy
@@ -52,7 +58,8 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
     ranking = Ranking(top_k=max(top_k, 1), rerank=rerank, heading_by=heading_by, box_scales=BOX_SEARCH[box_search],
                       cosine_weight=COSINE_WEIGHT if cosine_weight is None else cosine_weight,
                       excess=EXCESS if excess is None else excess,
-                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers)
+                      floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers,
+                      size_tau=size_tau)
     h = len(turns)
     for start in range(0, len(occupancy), batch_size):
         stop = min(start + batch_size, len(occupancy))
@@ -62,7 +69,8 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
         _, rows = index.search(emb, max(rerank, top_k))
         for j in range(stop - start):
             part = slice(j * h, (j + 1) * h)
-            yield rank_candidates(index, grids[part], scales[part], emb[part], rows[part], ranking), emb[part]
+            size = None if sizes is None else box_size(sizes[start + j])
+            yield rank_candidates(index, grids[part], scales[part], emb[part], rows[part], ranking, size), emb[part]
 
 
 def pipeline_scores(encoder, benchmark, context, headings: int, rerank: int) -> MethodResult:
@@ -76,12 +84,12 @@ def pipeline_scores(encoder, benchmark, context, headings: int, rerank: int) -> 
     cads = embed_numpy(encoder, benchmark.cad_occupancy, benchmark.cad_scale,
                        batch_size=context.batch_size, device="cpu")
     index = database_index(benchmark.cad_ids, benchmark.cad_categories, benchmark.cad_occupancy,
-                           benchmark.cad_scale, cads)
+                           benchmark.cad_scale, cads, benchmark.cad_metric_extents)
     scores = np.empty((benchmark.num_queries, benchmark.num_cads), dtype=np.float32)
     top_geometry = np.zeros(benchmark.num_queries)  # what the service's confidence reads
     t0 = time.perf_counter()
     ranked_all = ranked_rows(encoder, index, benchmark.query_occupancy, benchmark.query_scale, headings,
-                             rerank, 5, context.batch_size)
+                             rerank, 5, context.batch_size, sizes=benchmark.query_sizes)
     for i, (ranked, emb) in enumerate(ranked_all):
         row_scores = (emb @ index.embeddings.T).max(axis=0)  # best cosine, in [-1, 1]
         row_scores[ranked.rows] = 2.0 + ranked.score

@@ -86,6 +86,20 @@ def test_scale_agreement():
     assert np.all(scale_agreement(s, other, tau=0) == 1)
 
 
+def test_size_agreement_is_symmetric_in_the_log_ratio_and_neutral_where_unknown():
+    from geometry.overlap import size_agreement
+
+    a = size_agreement(2.0, np.array([2.0, 4.0, 1.0, np.nan, 0.0, 2.0 * np.e]), tau=1.0)
+    assert a[0] == pytest.approx(1.0)
+    assert a[1] == pytest.approx(np.exp(-np.log(2.0) ** 2)) and a[2] == pytest.approx(a[1])  # twice = half
+    assert a[3] == 1.0 and a[4] == 1.0  # unknown sizes: no term
+    assert a[5] == pytest.approx(np.exp(-1.0))  # a factor e apart: exp(-1) at tau 1
+    assert size_agreement(2.0, np.array([4.0]), tau=0.5)[0] == pytest.approx(np.exp(-np.log(2.0) ** 2 / 0.25))
+    for size, tau in ((2.0, 0.0), (0.0, 1.0), (float("nan"), 1.0), (-1.0, 1.0)):
+        with pytest.raises(ValueError, match="size_agreement"):
+            size_agreement(size, np.array([1.0]), tau)
+
+
 def test_surface_shell_keeps_the_occupied_voxels_with_an_empty_neighbour():
     from geometry.overlap import surface_shell
 

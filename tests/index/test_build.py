@@ -42,6 +42,13 @@ def test_build_then_warm_then_new_checkpoint(tmp_path, cads, ckpt):
     assert stored.index.size == 24 and stored.manifest.checkpoint_trained is False
     again, none = load_or_build(cads, ckpt, cache)
     assert none is None and again.manifest.version == stored.manifest.version
+    # each CAD's real size, from its params file, survives the store
+    import json
+
+    for record in again.index.records[:5]:
+        params = json.loads((cads / record.cad_id / "models" / "model_normalized.params.json").read_text())
+        assert record.metric_extents == tuple(params["metric_extents"])
+    assert np.allclose(again.index.metric_sizes, stored.index.metric_sizes) and np.all(again.index.metric_sizes > 0)
     # another checkpoint: re-embeds everything, re-voxelises nothing
     other = _checkpoint(tmp_path / "b", 1)
     rebuilt, result = load_or_build(cads, other, cache)

@@ -163,3 +163,21 @@ def test_ivf_probes_a_measured_share_of_its_lists():
     _, want = exact.search(q, 10)
     recall = np.mean([len(set(g) & set(w)) / 10 for g, w in zip(got, want, strict=True)])
     assert recall >= 0.9  # 32 of the 76 lists of 3,000 vectors: nearly exact
+
+
+def test_metric_sizes_fill_a_cad_without_one_with_its_categorys_median():
+    from dataclasses import replace
+
+    recs = _records(9)  # synsets cycle chair, table, bookshelf
+    sized = {0: (0.6, 0.8, 0.0), 3: (0.3, 0.4, 0.0), 6: (1.2, 1.6, 0.0), 1: (1.0, 0.0, 0.0)}  # diagonals 1, .5, 2, 1
+    recs = [replace(r, metric_extents=sized.get(i)) for i, r in enumerate(recs)]
+    sizes = CadIndex(_data(9), recs).metric_sizes
+    assert sizes[[0, 3, 6]] == pytest.approx([1.0, 0.5, 2.0])
+    assert sizes[1] == pytest.approx(1.0) and sizes[4] == pytest.approx(1.0) and sizes[7] == pytest.approx(1.0)
+    assert np.all(np.isnan(sizes[[2, 5, 8]]))  # no bookshelf has a size: no size term for them
+    assert np.all(np.isnan(CadIndex(_data(9), _records(9)).metric_sizes))  # a catalog without sizes
+    # the id map keeps the size; rows written before sizes existed read as unknown
+    row = recs[0].to_json()
+    assert CadRecord.from_json(row) == recs[0] and row["metric_extents"] == [0.6, 0.8, 0.0]
+    old = {k: v for k, v in recs[1].to_json().items() if k != "metric_extents"}
+    assert CadRecord.from_json(old).metric_extents is None and recs[2].to_json()["metric_extents"] is None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from geometry.overlap import pack_grids
 from index.faiss_index import CadIndex, CadRecord
@@ -95,3 +96,34 @@ def test_the_floor_layers_are_out_of_the_overlap_on_both_sides():
     inter = (q & c).sum(axis=(1, 2, 3))
     want = inter / (c.sum(axis=(1, 2, 3)) + 0.5 * (q.sum() - inter))
     np.testing.assert_allclose(floor_out, want)
+
+
+def test_the_box_size_moves_the_cad_of_its_real_size_up_and_leaves_the_geometry_as_it_was():
+    """Two CADs of the same grid and proportions, one the box's real size, one three times it:
+    without a size they tie (the cosine orders them); with the box's size the right-sized one
+    leads by the size term's factor; the reported geometry is the same either way."""
+    from dataclasses import replace
+
+    from geometry.overlap import surface_shell
+    from index.rerank import SIZE_TAU, box_size
+
+    solid = np.zeros((32, 32, 32), bool)
+    solid[4:28, 4:20, 6:26] = True
+    recs = [CadRecord(f"s/m{i}", "s", f"m{i}", "chair", "", (0.0, 0.0, 0.0), (1.0, 0.7, 0.8), (0.5 * k, 0.35 * k, 0.4 * k))
+            for i, k in enumerate((3.0, 1.0))]
+    emb = np.array([[1.0, 0.0], [0.8, 0.6]], np.float32)  # the wrong size has the better cosine
+    index = CadIndex(emb, recs, grids=pack_grids(surface_shell(np.stack([solid, solid]))))
+    q, qs, qe = solid[None], index.scales[:1].astype(np.float32), np.array([[1.0, 0.0]], np.float32)
+    rows = np.array([[0, 1]])
+    size = float(np.linalg.norm([0.5, 0.35, 0.4]))
+    plain = rank_candidates(index, q, qs, qe, rows, Ranking(2, 2))
+    sized = rank_candidates(index, q, qs, qe, rows, Ranking(2, 2), size)
+    off = rank_candidates(index, q, qs, qe, rows, replace(Ranking(2, 2), size_tau=None), size)
+    assert list(plain.rows) == [0, 1] and list(off.rows) == [0, 1] and np.allclose(off.score, plain.score)
+    assert list(sized.rows) == [1, 0]
+    g = plain.geometry[0]
+    assert np.allclose(sized.geometry, [g, g]) and g > 0.99
+    w = Ranking(2, 2).cosine_weight
+    assert sized.score[1] == pytest.approx((1 - w) * g * np.exp(-np.log(1 / 3) ** 2 / SIZE_TAU**2) + w * 1.0)
+    assert sized.score[0] == pytest.approx((1 - w) * g + w * 0.8)
+    assert box_size(size) == size and box_size(50.0) is None and box_size(0.01) is None  # centimetres, millimetres

@@ -94,3 +94,27 @@ def test_catalog_layouts_without_realdata(tmp_path):
     assert entries[2].mesh_path == tmp_path / "03001627" / "c" / "model.obj"
     assert [e.category for e in entries] == ["chair", "chair", "chair", "table"]
     assert all(e.mesh_path.is_file() for e in entries)
+
+
+def test_metric_extents_come_from_the_sidecar_and_are_none_when_absent_or_bad(tmp_path, realdata):
+    from readers.shapenet import SIZE_SIDECAR, read_metric_extents
+    from synth.cads import generate_database
+
+    root = tmp_path / "db"
+    generate_database(root, count=3, seed=0, workers=1)
+    for e in read_catalog(root):
+        params = json.loads((e.mesh_path.parent / "model_normalized.params.json").read_text())
+        assert read_metric_extents(e.mesh_path) == tuple(params["metric_extents"])
+    # real ShapeNet gives no size
+    for e in read_catalog(realdata / "shapenet-v2"):
+        assert read_metric_extents(e.mesh_path) is None
+    mesh = tmp_path / "m" / "models" / "model_normalized.obj"
+    mesh.parent.mkdir(parents=True)
+    mesh.write_text("v 0 0 0\n")
+    sidecar = mesh.with_name(SIZE_SIDECAR)
+    for text in ("{", "[]", '{"metric_extents": [1, 2]}', '{"metric_extents": [1, -2, 3]}',
+                 '{"metric_extents": [1, "x", 3]}', '{"metric_extents": [1, NaN, 3]}', '{"other": 1}'):
+        sidecar.write_text(text)
+        assert read_metric_extents(mesh) is None, text
+    sidecar.write_text('{"metric_extents": [0.5, 0.8, 0.4]}')
+    assert read_metric_extents(mesh) == (0.5, 0.8, 0.4)

@@ -71,12 +71,16 @@ def _naive_shell(solid):
     return solid & ~inner
 
 
-def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candidates, top_k):
+def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candidates, top_k, box_size=None):
     """Naive numpy: every candidate's best over the headings of
-    (1 - w) overlap(query shell, CAD shell) x scale agreement + w cosine, the overlap
-    |q & c| / (|c| + e |q - c|) (e = 1: the IoU) above the floor layers of both shells, the
-    cosine from the served encoder."""
-    from index.rerank import COSINE_WEIGHT, EXCESS, FLOOR_LAYERS, SCALE_TAU
+    (1 - w) overlap(query shell, CAD shell) x scale agreement x size agreement + w cosine, the
+    overlap |q & c| / (|c| + e |q - c|) (e = 1: the IoU) above the floor layers of both shells,
+    the size agreement exp(-ln(box diagonal / CAD's real diagonal)^2 / tau^2) with the CAD's
+    real size read from its params file (1 without ``box_size``), the cosine from the served
+    encoder. The reported geometry leaves the size agreement out."""
+    import json
+
+    from index.rerank import COSINE_WEIGHT, EXCESS, FLOOR_LAYERS, SCALE_TAU, SIZE_TAU
     from model.encoder import embed_numpy
 
     serving = client.app.state.holder.current
@@ -93,15 +97,20 @@ def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candid
             inter = np.logical_and(surface, shell).sum()
             overlap = inter / (shell.sum() + EXCESS * (surface.sum() - inter))
             geometry = overlap * np.exp(-np.sum((s_q - s_c) ** 2) / SCALE_TAU**2)
-            score = (1 - COSINE_WEIGHT) * geometry + COSINE_WEIGHT * min(max(float(e @ cad_emb), 0.0), 1.0)
+            size = 1.0
+            if box_size is not None:
+                params = cad_db / cad_id / "models" / "model_normalized.params.json"
+                real = np.linalg.norm(json.loads(params.read_text())["metric_extents"])
+                size = np.exp(-np.log(box_size / real) ** 2 / SIZE_TAU**2)
+            score = (1 - COSINE_WEIGHT) * geometry * size + COSINE_WEIGHT * min(max(float(e @ cad_emb), 0.0), 1.0)
             best = max(best, (score, geometry))
         out.append((cad_id, *best))
     out.sort(key=lambda t: -t[1])  # stable: ties keep the cosine order of `candidates`
     return out[:top_k]
 
 
-@pytest.mark.parametrize("headings", [1, 4])
-def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, headings):
+@pytest.mark.parametrize(("headings", "real_size"), [(1, True), (4, True), (4, False)])
+def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, headings, real_size):
     vox, box, points = _scan_of(helpers, cad_db, db_ids[17])
     rng = np.random.default_rng(0)
     noisy = points + rng.normal(scale=0.02, size=points.shape)  # not its own grid: a real ranking
@@ -109,7 +118,8 @@ def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, he
     n = 20
     learned = _post(client, [obj], top_k=n, rerank=0, heading_search=headings)["results"][0]["matches"]
     candidates = [m["cad_id"] for m in learned]  # the n best by (best-heading) cosine
-    reranked = _post(client, [obj], top_k=10, rerank=n, heading_search=headings)["results"][0]["matches"]
+    reranked = _post(client, [obj], top_k=10, rerank=n, heading_search=headings,
+                     real_size=real_size)["results"][0]["matches"]
 
     from geometry import GridSpec, voxelize_crop
     from geometry.overlap import turn_grid, turn_scale
@@ -118,7 +128,8 @@ def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, he
     turns = {1: [0], 4: [0, 1, 2, 3]}[headings]
     grids = [turn_grid(grid.occupancy, k) for k in turns]
     scales = [turn_scale(grid.scale, k) for k in turns]
-    reference = _reference_rerank(client, cad_db, helpers, grids, scales, candidates, 10)
+    reference = _reference_rerank(client, cad_db, helpers, grids, scales, candidates, 10,
+                                  float(np.linalg.norm(box.extents)) if real_size else None)
     assert [m["cad_id"] for m in reranked] == [c for c, _, _ in reference]
     assert np.allclose([m["score"] for m in reranked], [s for _, s, _ in reference], atol=1e-5)
     assert np.allclose([m["geometry"] for m in reranked], [g for _, _, g in reference], atol=1e-6)
@@ -205,6 +216,8 @@ def test_scan2cad_and_world_axis_boxes_equal_the_extents_form(client, cad_db, db
         ({"rerank": -1}, None, "rerank"),
         ({"rerank": 100000}, None, "rerank"),
         ({"min_score": 1.5}, None, "min_score"),
+        ({"real_size": "yes"}, None, "real_size"),
+        ({"real_size": 1}, None, "real_size"),
         ({}, {"box": {"trs": {"translation": [0, 0, 0], "rotation": [1, 0, 0, 0], "scale": [1, -1, 1]},
                       "bbox": [0.5, 0.5, 0.5], "center": [0, 0, 0]}}, "objects[0].box.trs.scale"),
         ({}, {"box": {"trs": {"translation": [0, 0, 0], "rotation": [0, 0, 0, 0], "scale": [1, 1, 1]},
@@ -240,6 +253,25 @@ def test_world_order_extents_with_a_z_up_yaw_get_a_warning(client):
     ok, bad = _post(client, [{"points": pts.tolist(), "box": b} for b in (right, wrong)], top_k=1)["results"]
     assert ok["warnings"] == []
     assert len(bad["warnings"]) == 1 and "objects[1].box" in bad["warnings"][0] and "z extent" in bad["warnings"][0]
+
+
+def test_real_size_needs_a_box_in_metres_and_warns_of_one_in_other_units(client, cad_db, db_ids, helpers):
+    """The same scan in centimetres: its box is 180 across, so sizes are not compared (the
+    answer is real_size false's) and a warning says why; in metres no warning. A voxel grid
+    sent without a box has no real size: real_size changes nothing."""
+    vox, box, points = _scan_of(helpers, cad_db, db_ids[11])
+    cm = {"points": (points * 100).tolist(), "box": {**_box_json(box), "center": (box.center * 100).tolist(),
+                                                       "extents": (box.extents * 100).tolist()}}
+    metres = {"points": points.tolist(), "box": _box_json(box)}
+    on, off, plain = (_post(client, [o], top_k=6, real_size=flag)["results"][0]
+                      for o, flag in ((cm, True), (cm, False), (metres, True)))
+    assert [m["cad_id"] for m in on["matches"]] == [m["cad_id"] for m in off["matches"]]
+    assert np.allclose([m["score"] for m in on["matches"]], [m["score"] for m in off["matches"]])
+    assert len(on["warnings"]) == 1 and "objects[0].box" in on["warnings"][0] and "metres" in on["warnings"][0]
+    assert off["warnings"] == [] and plain["warnings"] == []
+    grid = helpers.packed_object(vox.occupancy, vox.scale)
+    a, b = (_post(client, [grid], top_k=6, real_size=flag)["results"][0] for flag in (True, False))
+    assert a == b and a["warnings"] == []
 
 
 def test_a_mesh_body_is_sampled_like_the_training_crops(client, cad_db, db_ids, helpers):

@@ -61,7 +61,11 @@ def _points_object(points, center, extents, rotation_matrix, kind="quaternion"):
 def test_points_and_box_retrieve_self_and_rotation_invariant(client, cad_db, db_ids, helpers):
     cad_id = db_ids[11]
     vox = helpers.cad_voxels(cad_db, cad_id)
-    extents = vox.extents * 2.5  # a scan in metres: same proportions, another size
+    from readers.shapenet import read_metric_extents
+
+    # a scan in metres, at the CAD's real size (a CAD scores 1 only at its own size)
+    real = np.linalg.norm(read_metric_extents(cad_db / cad_id / "models" / "model_normalized.obj"))
+    extents = vox.extents / np.linalg.norm(vox.extents) * real
     rng = np.random.default_rng(3)
     objects, boxes = [], []
     for i in range(4):
