@@ -78,6 +78,9 @@ def register(subparsers) -> None:
                    help="probability per training scan of losing its back or bottom (a wall, the floor)")
     t.add_argument("--temperature", type=float, default=0.05, help="listwise: the student's softmax temperature")
     t.add_argument("--target-temperature", type=float, default=0.02, help="listwise: the proxy's softmax temperature")
+    t.add_argument("--proxy-size-tau", type=float, default=0.0,
+                   help="multiply the proxy by the agreement of each training scan's box size with each CAD's real "
+                   "size, exp(-ln(d_scan / d_cad)^2 / tau^2) (0: off)")
     t.add_argument("--ema", type=float, default=0.0,
                    help="keep, validate and save a moving average of the weights with this decay (0: off)")
     t.add_argument("--refit-scans", type=Path, default=None,
@@ -99,6 +102,27 @@ def _proxy_config(args):
     return ProxyConfig(perceptual=PerceptualConfig(descriptor=descriptor, vgg_weights=args.vgg_weights),
                        scale_tau=args.scale_tau, weight_percep=args.proxy_weights[0],
                        weight_geo=args.proxy_weights[1])
+
+
+def _sized_proxy(proxy: dict, args, database, scans) -> dict:
+    """The proxy sources times the real-size agreement of the training scans' boxes with the CADs."""
+    import numpy as np
+
+    from model.proxy.similarity import with_real_size
+    from readers.crops import crop_path, read_crops
+    from readers.shapenet import read_catalog, read_metric_extents_of
+
+    if not args.proxy_size_tau > 0:
+        raise SystemExit(f"cadret train: --proxy-size-tau must be > 0 (0: off), got {args.proxy_size_tau}")
+    crops = read_crops(crop_path(args.scans, "train"))
+    if list(crops.object_key) != list(scans.object_key):
+        raise SystemExit("cadret train: the train crops changed while loading")
+    entries = read_catalog(args.cads)
+    if [e.cad_id for e in entries] != list(database.ids):
+        raise SystemExit(f"cadret train: the catalog {args.cads} changed while loading")
+    cad_sizes = np.linalg.norm(read_metric_extents_of(entries), axis=1)
+    scan_sizes = np.linalg.norm(np.asarray(crops.box_extents, np.float64), axis=1)
+    return {s: with_real_size(p, scan_sizes, cad_sizes, args.proxy_size_tau) for s, p in proxy.items()}
 
 
 def _setup_threads(threads: int) -> None:
@@ -198,6 +222,8 @@ def run_train(args) -> int:
     comps = cache.components(scans.proxy_objects(), database.proxy_objects(), proxy_config,
                              name="P-train", progress=True)
     proxy = {s: combine(comps, proxy_config, s) for s in ("combined", "geometric", "perceptual")}
+    if args.proxy_size_tau:
+        proxy = _sized_proxy(proxy, args, database, scans)
     validation = None
     if (args.scans / "evaluation.json").is_file() and (args.scans / "crops" / "val.npz").is_file():
         validation = read_validation(args.scans, database, "val")
@@ -219,7 +245,8 @@ def run_train(args) -> int:
               "protocol": scans_manifest.get("protocol"), "scenes": scans_manifest.get("scenes"),
               **({"refit_scans": str(args.refit_scans)} if args.refit else {})},
         proxy={"descriptor": proxy_config.perceptual.descriptor, "weights": [proxy_config.weight_percep,
-               proxy_config.weight_geo], "scale_tau": proxy_config.scale_tau},
+               proxy_config.weight_geo], "scale_tau": proxy_config.scale_tau,
+               **({"size_tau": args.proxy_size_tau} if args.proxy_size_tau else {})},
         total_seconds=round(time.perf_counter() - start, 1),
         history={key: result.history[key] for key in ("step", "loss", "val_epoch", "top1", "top5")},
     )

@@ -217,6 +217,19 @@ def combine(
     return config.weight_percep * components["perceptual"] + config.weight_geo * components["geometric"]
 
 
+def with_real_size(p: np.ndarray, scan_sizes: np.ndarray, cad_sizes: np.ndarray, tau: float) -> np.ndarray:
+    """Returns the (S, C) proxy times the real-size agreement of each scan's box diagonal with
+    each CAD's (metres; ``geometry.overlap.size_agreement``, the re-rank's term): the teacher
+    told what the service's re-ranker knows. A scan or CAD without a size keeps its row or column."""
+    from geometry.overlap import size_agreement
+
+    out = np.array(p, dtype=np.float32, copy=True)
+    for i, size in enumerate(np.asarray(scan_sizes, np.float64)):
+        if np.isfinite(size) and size > 0:
+            out[i] *= size_agreement(float(size), cad_sizes, tau).astype(np.float32)
+    return out
+
+
 def proxy_matrix(
     scans: ProxyObjects,
     scan_features: ObjectFeatures,

@@ -252,3 +252,19 @@ def test_vgg_names_match_torchvision_and_load_from_file(tmp_path):
         load_vgg_weights(net, path)
     with pytest.raises(ValueError, match="vgg_weights"):
         PerceptualConfig(descriptor="vgg", vgg_weights=str(tmp_path / "absent.pth"))
+
+
+def test_with_real_size_weighs_each_scan_row_by_the_size_agreement_and_skips_unknown_sizes():
+    from model.proxy.similarity import with_real_size
+
+    p = np.array([[0.5, 0.4, 0.3], [0.2, 0.9, 0.1], [0.6, 0.6, 0.6]], np.float32)
+    cads = np.array([1.0, 2.0, np.nan])
+    before = p.copy()
+    out = with_real_size(p, np.array([1.0, 4.0, np.nan]), cads, tau=2.0)
+    expect = p.astype(np.float64).copy()
+    expect[0, 1] *= np.exp(-np.log(0.5) ** 2 / 4)
+    expect[1, 0] *= np.exp(-np.log(4.0) ** 2 / 4)
+    expect[1, 1] *= np.exp(-np.log(2.0) ** 2 / 4)
+    assert np.allclose(out, expect, atol=1e-6) and out.dtype == np.float32
+    assert np.array_equal(out[2], p[2]) and np.array_equal(out[:, 2], p[:, 2])  # no size: untouched
+    assert np.array_equal(p, before)  # the input is not changed

@@ -291,6 +291,13 @@ def test_cli_train_writes_a_loadable_checkpoint_with_record(tiny, capsys):
     assert rec["train_config"]["refit"] == 0.5 and rec["data"]["refit_scans"] == str(root / "fit_cli")
     with pytest.raises(SystemExit, match="--refit needs --refit-scans"):
         main([*args, "--out", str(root / "ckpt_x"), "--refit", "0.5"])
+    # --proxy-size-tau: the teacher times the real-size agreement, named in the record; < 0 refused
+    sized = root / "ckpt_size"
+    assert main([*args, "--out", str(sized), "--proxy-size-tau", "2.0"]) == 0
+    assert load_checkpoint(sized).record["proxy"]["size_tau"] == 2.0
+    assert "size_tau" not in load_checkpoint(small).record["proxy"]
+    with pytest.raises(SystemExit, match="proxy-size-tau must be > 0"):
+        main([*args, "--out", str(root / "ckpt_y"), "--proxy-size-tau", "-1"])
 
 
 def test_random_thinning_drops_voxels_of_each_grid_keeps_one_and_is_seeded():
