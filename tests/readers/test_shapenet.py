@@ -96,18 +96,25 @@ def test_catalog_layouts_without_realdata(tmp_path):
     assert all(e.mesh_path.is_file() for e in entries)
 
 
-def test_metric_extents_come_from_the_sidecar_and_are_none_when_absent_or_bad(tmp_path, realdata):
-    from readers.shapenet import SIZE_SIDECAR, read_metric_extents
+def test_real_shapenet_models_have_no_metric_extents(realdata):
+    from readers.shapenet import read_metric_extents
+
+    entries = read_catalog(realdata / "shapenet-v2")
+    assert entries and all(read_metric_extents(e.mesh_path) is None for e in entries)
+
+
+def test_metric_extents_come_from_the_sidecar_and_are_none_when_absent_or_bad(tmp_path):
+    import numpy as np
+
+    from readers.shapenet import SIZE_SIDECAR, read_metric_extents, read_metric_extents_of
     from synth.cads import generate_database
 
     root = tmp_path / "db"
     generate_database(root, count=3, seed=0, workers=1)
-    for e in read_catalog(root):
+    entries = read_catalog(root)
+    for e in entries:
         params = json.loads((e.mesh_path.parent / "model_normalized.params.json").read_text())
         assert read_metric_extents(e.mesh_path) == tuple(params["metric_extents"])
-    # real ShapeNet gives no size
-    for e in read_catalog(realdata / "shapenet-v2"):
-        assert read_metric_extents(e.mesh_path) is None
     mesh = tmp_path / "m" / "models" / "model_normalized.obj"
     mesh.parent.mkdir(parents=True)
     mesh.write_text("v 0 0 0\n")
@@ -118,3 +125,7 @@ def test_metric_extents_come_from_the_sidecar_and_are_none_when_absent_or_bad(tm
         assert read_metric_extents(mesh) is None, text
     sidecar.write_text('{"metric_extents": [0.5, 0.8, 0.4]}')
     assert read_metric_extents(mesh) == (0.5, 0.8, 0.4)
+    # the catalog's (C, 3) array: NaN rows where a model has no size
+    sidecar.unlink()
+    both = read_metric_extents_of([*entries, type(entries[0])("x/m", "x", "m", "x", mesh)])
+    assert np.array_equal(both[:3], [read_metric_extents(e.mesh_path) for e in entries]) and np.isnan(both[3]).all()
