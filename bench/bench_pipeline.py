@@ -54,9 +54,10 @@ def bodies(db: Path) -> dict[str, dict]:
     }
 
 
-def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1) -> tuple[float, float]:
+def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1,
+                size: float | None = 1.0) -> tuple[float, float]:
     """Returns (p50 ms, p99 ms) of rank_candidates over 4 headings and ``n`` candidates, for a
-    box 1 m across (the real-size term on, as for a points query)."""
+    box ``size`` m across (1: the real-size term on, as for a points query; None: off)."""
     from index.rerank import BOX_SEARCH, Ranking, rank_candidates
     from index.store import IndexStore
 
@@ -71,10 +72,31 @@ def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1) ->
         _, cand = index.search(emb, n)
         t = time.perf_counter()
         rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand,
-                        Ranking(5, n, box_scales=BOX_SEARCH[box_search]), 1.0)
+                        Ranking(5, n, box_scales=BOX_SEARCH[box_search]), size)
         times.append(time.perf_counter() - t)
     a = np.asarray(times[10:]) * 1e3
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def size_cost(cache: Path, n: int, repeats: int = 400) -> tuple[float, float]:
+    """Returns the p50 ms of rank_candidates without and with the real-size term, the two run
+    alternately on the same candidates (the host's drift cancels in the ratio)."""
+    from index.rerank import Ranking, rank_candidates
+    from index.store import IndexStore
+
+    index = IndexStore(cache / "index").load().index
+    rng = np.random.default_rng(2)
+    times: dict[float | None, list[float]] = {None: [], 1.0: []}
+    for i in range(repeats):
+        q = rng.choice(index.size, size=4, replace=False)
+        grids = np.unpackbits(index.grids[q], axis=1).reshape(4, 32, 32, 32).astype(bool)
+        emb = index.embeddings[q]
+        _, cand = index.search(emb, n)
+        for size in ((None, 1.0) if i % 2 else (1.0, None)):
+            t = time.perf_counter()
+            rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand, Ranking(5, n), size)
+            times[size].append(time.perf_counter() - t)
+    return tuple(float(np.median(np.asarray(times[s][10:])) * 1e3) for s in (None, 1.0))  # type: ignore[return-value]
 
 
 def main() -> int:
@@ -123,7 +145,11 @@ def main() -> int:
 
     for n, boxes in [(n, 1) for n in sorted({100, RERANK, 400})] + [(RERANK, 4)]:
         p50, p99 = rerank_step(args.cache, n, box_search=boxes)
-        print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}): p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+        print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}, real size on): "
+              f"p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+    off, on = size_cost(args.cache, RERANK)
+    print(f"re-ranking step, real size off / on, alternating per call (N = {RERANK}): p50 {off:.2f} / {on:.2f} ms "
+          f"({on / off:.3f}x)")
     return 0
 
 
