@@ -221,7 +221,6 @@ def load_benchmark(
     )
 
 
-
 def subset_queries(benchmark: Benchmark, count: int, seed: int = 0) -> Benchmark:
     """Returns the benchmark restricted to a seeded random subset of ``count`` test queries."""
     from dataclasses import replace

@@ -67,7 +67,6 @@ SIZE_RANGE = (0.03, 15.0)
 other units (centimetres, millimetres), where every CAD would look equally wrong."""
 
 
-
 def box_size(diagonal: float) -> float | None:
     """The size the re-rank compares for a box of this diagonal (metres): itself inside
     ``SIZE_RANGE``, else None (not compared)."""
@@ -175,7 +174,8 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
     the cosine otherwise. The order is by score, then cosine, then index row. A re-ranked
     score is ``(1 - cosine_weight) geometry x size + cosine_weight cosine`` (cosine clipped to
     [0, 1]; size the real-size agreement, 1 without ``size`` or ``ranking.size_tau``; the
-    reported ``geometry`` leaves it out, so confidence keeps its calibration). When re-ranking, each heading is also scored in the boxes of ``ranking.box_scales``
+    reported ``geometry`` leaves it out, so confidence keeps its calibration). When re-ranking,
+    each heading is also scored in the boxes of ``ranking.box_scales``
     (``geometry.overlap.resize_grid``), and a CAD keeps its best heading and box.
     """
     boxes = len(ranking.box_scales)
