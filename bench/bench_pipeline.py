@@ -54,22 +54,29 @@ def bodies(db: Path) -> dict[str, dict]:
     }
 
 
+def _rerank_inputs(cache: Path, n: int, repeats: int, seed: int):
+    """Yields (index, query rows, their grids, embeddings, candidates): ``repeats`` objects of 4
+    headings, each a stored CAD's own grid, and their ``n`` learned candidates."""
+    from index.store import IndexStore
+
+    index = IndexStore(cache / "index").load().index
+    rng = np.random.default_rng(seed)
+    for _ in range(repeats):
+        q = rng.choice(index.size, size=4, replace=False)
+        grids = np.unpackbits(index.grids[q], axis=1).reshape(4, 32, 32, 32).astype(bool)
+        emb = index.embeddings[q]
+        _, cand = index.search(emb, n)
+        yield index, q, grids, emb, cand
+
+
 def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1,
                 size: float | None = 1.0) -> tuple[float, float]:
     """Returns (p50 ms, p99 ms) of rank_candidates over 4 headings and ``n`` candidates, for a
     box ``size`` m across (1: the real-size term on, as for a points query; None: off)."""
     from index.rerank import BOX_SEARCH, Ranking, rank_candidates
-    from index.store import IndexStore
 
-    index = IndexStore(cache / "index").load().index
-    rng = np.random.default_rng(1)
-    rows = np.arange(index.size)
     times = []
-    for _ in range(repeats):
-        q = rng.choice(rows, size=4, replace=False)
-        grids = np.unpackbits(index.grids[q], axis=1).reshape(4, 32, 32, 32).astype(bool)
-        emb = index.embeddings[q]
-        _, cand = index.search(emb, n)
+    for index, q, grids, emb, cand in _rerank_inputs(cache, n, repeats, seed=1):
         t = time.perf_counter()
         rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand,
                         Ranking(5, n, box_scales=BOX_SEARCH[box_search]), size)
@@ -82,16 +89,9 @@ def size_cost(cache: Path, n: int, repeats: int = 400) -> tuple[float, float]:
     """Returns the p50 ms of rank_candidates without and with the real-size term, the two run
     alternately on the same candidates (the host's drift cancels in the ratio)."""
     from index.rerank import Ranking, rank_candidates
-    from index.store import IndexStore
 
-    index = IndexStore(cache / "index").load().index
-    rng = np.random.default_rng(2)
     times: dict[float | None, list[float]] = {None: [], 1.0: []}
-    for i in range(repeats):
-        q = rng.choice(index.size, size=4, replace=False)
-        grids = np.unpackbits(index.grids[q], axis=1).reshape(4, 32, 32, 32).astype(bool)
-        emb = index.embeddings[q]
-        _, cand = index.search(emb, n)
+    for i, (index, q, grids, emb, cand) in enumerate(_rerank_inputs(cache, n, repeats, seed=2)):
         for size in ((None, 1.0) if i % 2 else (1.0, None)):
             t = time.perf_counter()
             rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand, Ranking(5, n), size)
