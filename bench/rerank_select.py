@@ -133,6 +133,7 @@ def main() -> int:
                       scales.reshape(-1, 3)).reshape(len(occ), 4, -1)
     all_cos = np.einsum("qhe,ce->qhc", emb, index.embeddings)  # (Q, 4, C)
     gt_sets = [set(g) for g in bench.ground_truth]
+    sizes = [box_size(d) for d in bench.query_sizes]  # each query box's real size, None outside the range
 
     # coarse 16^3 grids (OR-pooled 2x2x2) of every CAD and query heading: a geometric candidate source
     def coarse(g):
@@ -188,7 +189,7 @@ def main() -> int:
                 g = np.stack([shift_grid(h, dx, dz) for h in g for dx, dz in shifts])
                 sc, e = np.repeat(sc, len(shifts), axis=0), np.repeat(e, len(shifts), axis=0)
                 rows = np.repeat(rows, len(shifts), axis=0)
-            ranked = rank_candidates(index, g, sc, e, rows, ranking, box_size(bench.query_sizes[i]))
+            ranked = rank_candidates(index, g, sc, e, rows, ranking, sizes[i])
             row_scores = best.copy()
             row_scores[ranked.rows] = 2.0 + ranked.score
             scores[i] = row_scores
