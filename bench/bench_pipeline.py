@@ -85,18 +85,25 @@ def rerank_step(cache: Path, n: int, repeats: int = 200, box_search: int = 1,
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-def size_cost(cache: Path, n: int, repeats: int = 400) -> tuple[float, float]:
-    """Returns the p50 ms of rank_candidates without and with the real-size term, the two run
-    alternately on the same candidates (the host's drift cancels in the ratio)."""
-    from index.rerank import Ranking, rank_candidates
+def size_cost(cache: Path, n: int, repeats: int = 400) -> tuple[float, float, float]:
+    """Returns the p50 ms of FAISS search + rank_candidates with the real size off, with the
+    size term in the re-rank score only, and with it also choosing the candidates (the size
+    prior, ``SIZE_POOL`` times the rows searched): the three run in turn on the same objects (the
+    host's drift cancels in the ratios)."""
+    from index.rerank import Ranking, candidate_pool, rank_candidates
 
-    times: dict[float | None, list[float]] = {None: [], 1.0: []}
-    for i, (index, q, grids, emb, cand) in enumerate(_rerank_inputs(cache, n, repeats, seed=2)):
-        for size in ((None, 1.0) if i % 2 else (1.0, None)):
+    arms = {"off": (Ranking(5, n, size_tau=None), None), "score": (Ranking(5, n, size_prior=0.0), 1.0),
+            "prior": (Ranking(5, n), 1.0)}
+    times: dict[str, list[float]] = {a: [] for a in arms}
+    for i, (index, q, grids, emb, _) in enumerate(_rerank_inputs(cache, n, repeats, seed=2)):
+        order = list(arms)[i % 3:] + list(arms)[:i % 3]
+        for arm in order:
+            ranking, size = arms[arm]
             t = time.perf_counter()
-            rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand, Ranking(5, n), size)
-            times[size].append(time.perf_counter() - t)
-    return tuple(float(np.median(np.asarray(times[s][10:])) * 1e3) for s in (None, 1.0))  # type: ignore[return-value]
+            _, cand = index.search(emb, candidate_pool(ranking, size is not None))
+            rank_candidates(index, grids, index.scales[q].astype(np.float32), emb, cand, ranking, size)
+            times[arm].append(time.perf_counter() - t)
+    return tuple(float(np.median(np.asarray(times[a][10:])) * 1e3) for a in arms)  # type: ignore[return-value]
 
 
 def main() -> int:
@@ -147,9 +154,9 @@ def main() -> int:
         p50, p99 = rerank_step(args.cache, n, box_search=boxes)
         print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}, real size on): "
               f"p50 {p50:.2f} ms, p99 {p99:.2f} ms")
-    off, on = size_cost(args.cache, RERANK)
-    print(f"re-ranking step, real size off / on, alternating per call (N = {RERANK}): p50 {off:.2f} / {on:.2f} ms "
-          f"({on / off:.3f}x)")
+    off, score, prior = size_cost(args.cache, RERANK)
+    print(f"search + re-ranking, real size off / in the score / also choosing the candidates, in turn per call "
+          f"(N = {RERANK}): p50 {off:.2f} / {score:.2f} / {prior:.2f} ms ({score / off:.3f}x, {prior / off:.3f}x)")
     return 0
 
 

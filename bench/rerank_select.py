@@ -71,7 +71,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--floor-layers", type=int, default=None,
@@ -90,7 +90,7 @@ def main() -> int:
 
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
-    from geometry.overlap import turn_grid, turn_scale
+    from geometry.overlap import size_agreement, turn_grid, turn_scale
     from index.rerank import (
         BOX_SCALES,
         BOX_SEARCH,
@@ -151,14 +151,14 @@ def main() -> int:
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
                  extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
-                 floor=None, size_tau=SIZE_TAU):
+                 floor=None, size_tau=SIZE_TAU, prior=0.0, pool=1):
         floor = (FLOOR_LAYERS if args.floor_layers is None else args.floor_layers) if floor is None else floor
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
                           heading_by="cosine" if heading_by == "cosine" else "score",
                           box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes), excess=excess,
-                          floor_layers=floor, size_tau=size_tau)
+                          floor_layers=floor, size_tau=size_tau, size_prior=prior)
         scores = np.empty((bench.num_queries, bench.num_cads), dtype=np.float32)
         recall = []
         t0 = time.perf_counter()
@@ -166,9 +166,12 @@ def main() -> int:
             cos = all_cos[i, turns]  # (H, C)
             best = cos.max(axis=0)
             n = max(rerank, 5)
-            top = np.argsort(-best, kind="stable")[:n]
+            chosen_by = best
+            if prior and sizes[i] is not None:  # the size prior of the candidate choice (Ranking.size_prior)
+                chosen_by = best + prior * np.log(size_agreement(sizes[i], index.metric_sizes, 1.0))
+            top = np.argsort(-chosen_by, kind="stable")[:n]
             recall.append(bool(gt_sets[i] & set(top.tolist())))
-            rows = np.argsort(-cos, axis=1, kind="stable")[:, :n]
+            rows = np.argsort(-cos, axis=1, kind="stable")[:, :n * pool]
             if quota:  # each heading's own best N / H, not the N best cosines over all headings
                 rows = rows[:, : n // len(turns)]
             if extra_coarse:  # the best CADs by coarse-grid overlap, per heading
@@ -199,7 +202,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor} size {size_tau}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor} size {size_tau} prior {prior} pool {pool}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -241,6 +244,10 @@ def main() -> int:
         "excess": [dict(served, excess=w) for w in (1.0, 0.75, 0.5, 0.35, 0.25, 0.0)],
         "floor": [dict(served, floor=n) for n in (0, 2, 3, 4)],
         "size": [dict(served, size_tau=t) for t in (None, 2.0, 1.5, 1.0, 0.7, 0.5)],
+        "prior": [dict(served, size_tau=1.0, prior=mu, pool=p) for mu, p in
+                  ((0.0, 1), (0.05, 2), (0.1, 2), (0.2, 2), (0.4, 2), (0.2, 4))],
+        "prior2": [dict(served, size_tau=1.0, prior=mu, pool=p) for mu, p in ((0.4, 1), (0.8, 2), (1.6, 2))]
+        + [dict(served, headings=1, size_tau=1.0, prior=mu, pool=p) for mu, p in ((0.0, 1), (0.4, 1), (0.4, 2))],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
         "pool": [dict(served, rerank=n, blend=b) for n, b in ((200, 0.1), (400, 0.0), (400, 0.1), (200, 0.0))],
         "tolerant": [served, dict(served, overlap="tolerant"), dict(served, overlap="tolerant", tau=0.3),

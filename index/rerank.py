@@ -74,6 +74,23 @@ def box_size(diagonal: float) -> float | None:
     return d if SIZE_RANGE[0] <= d <= SIZE_RANGE[1] else None
 
 
+SIZE_PRIOR = 0.4
+"""Weight mu of the real-size agreement in choosing which learned candidates are re-ranked: they
+are the ``rerank`` best by ``cosine - mu ln(d_q / d_c)^2``; 0: by cosine alone."""
+
+SIZE_POOL = 2
+"""How many times ``rerank`` rows FAISS returns per heading when the size prior chooses among them."""
+
+
+def candidate_pool(ranking: "Ranking", sized: bool = True) -> int:
+    """Rows to ask FAISS for per heading: what the ranking keeps and re-ranks, ``SIZE_POOL``
+    times more when the size prior will choose the re-ranked ones among them (``sized``: the
+    query has a real size)."""
+    n = max(ranking.top_k, ranking.rerank)
+    prior = sized and ranking.rerank > 0 and ranking.size_prior > 0 and ranking.size_tau is not None
+    return n * SIZE_POOL if prior else n
+
+
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
 
@@ -111,6 +128,7 @@ class Ranking:
     excess: float = EXCESS  # weight of query voxels no CAD surface explains in the "iou" union
     floor_layers: int = FLOOR_LAYERS  # bottom layers of both grids the overlap does not read
     size_tau: float | None = SIZE_TAU  # real-size agreement width; None: sizes not compared
+    size_prior: float = SIZE_PRIOR  # weight of the size log-agreement in choosing the re-ranked candidates
 
 
 @dataclass(frozen=True)
@@ -197,7 +215,10 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
     cosines = embeddings @ index.embeddings[cand].T  # (H, C), exact for every heading
     has_grids = index.grids is not None
     if ranking.rerank > 0 and has_grids:
-        keep = np.lexsort((cand, -cosines.max(axis=0)))[:ranking.rerank]
+        chosen_by = cosines.max(axis=0)
+        if size is not None and ranking.size_prior > 0 and ranking.size_tau is not None:
+            chosen_by = chosen_by + ranking.size_prior * np.log(size_agreement(size, index.metric_sizes[cand], 1.0))
+        keep = np.lexsort((cand, -chosen_by))[:ranking.rerank]
         cand, cosines = cand[keep], cosines[:, keep]
         geometry = geometry_scores(index, cand, grids, scales, ranking)  # (H, C)
         w = ranking.cosine_weight

@@ -37,6 +37,7 @@ from index.rerank import (
     Ranked,
     Ranking,
     box_size,
+    candidate_pool,
     floor_layers,
     rank_candidates,
 )
@@ -485,7 +486,8 @@ async def retrieve(request: RetrieveRequest, serving, embed_and_search: EmbedAnd
     ranking = Ranking(request.top_k, request.rerank, box_scales=BOX_SEARCH[request.box_search],
                       floor_layers=floor_layers(serving.manifest.padding),
                       size_tau=SIZE_TAU if request.real_size else None)
-    search = SearchParams(serving.index, max(request.top_k, request.rerank), allowed, excluded)
+    sized = any(q.metric_size() is not None for q in queries)
+    search = SearchParams(serving.index, candidate_pool(ranking, sized), allowed, excluded)
     emb, _, rows = await embed_and_search(serving.encoder, occ, scale, search)
     n = len(turns)
     results = []

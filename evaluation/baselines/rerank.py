@@ -36,11 +36,13 @@ def database_index(cad_ids, categories, occupancy: np.ndarray, scale: np.ndarray
 def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headings: int, rerank: int,
                 top_k: int, batch_size: int = 64, heading_by: str = "score", box_search: int = 1,
                 cosine_weight: float | None = None, excess: float | None = None,
-                floor_layers: int | None = None, sizes: np.ndarray | None = None, size_tau: float | None = SIZE_TAU):
+                floor_layers: int | None = None, sizes: np.ndarray | None = None, size_tau: float | None = SIZE_TAU,
+                size_prior: float | None = None):
     """Yields per query its ``index.rerank.Ranked`` and its embeddings under each heading: the
     served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time.
     ``sizes``: (Q,) the queries' box diagonals in metres (None: sizes not compared);
-    ``size_tau``: the size term's width (None: off)."""
+    ``size_tau``: the size term's width (None: off); ``size_prior``: the size's weight in choosing
+    the re-ranked candidates (None: the service's, ``index.rerank.SIZE_PRIOR``)."""
     from geometry.overlap import turn_grid, turn_scale
     from index.rerank import (
         BOX_SEARCH,
@@ -48,8 +50,10 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
         EXCESS,
         FLOOR_LAYERS,
         HEADING_TURNS,
+        SIZE_PRIOR,
         Ranking,
         box_size,
+        candidate_pool,
         rank_candidates,
     )
     from model.encoder import embed_numpy
@@ -59,14 +63,14 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
                       cosine_weight=COSINE_WEIGHT if cosine_weight is None else cosine_weight,
                       excess=EXCESS if excess is None else excess,
                       floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers,
-                      size_tau=size_tau)
+                      size_tau=size_tau, size_prior=SIZE_PRIOR if size_prior is None else size_prior)
     h = len(turns)
     for start in range(0, len(occupancy), batch_size):
         stop = min(start + batch_size, len(occupancy))
         grids = np.stack([turn_grid(occupancy[i], k) for i in range(start, stop) for k in turns])
         scales = np.stack([turn_scale(scale[i], k) for i in range(start, stop) for k in turns]).astype(np.float32)
         emb = embed_numpy(encoder, grids, scales, batch_size=batch_size, device="cpu")
-        _, rows = index.search(emb, max(rerank, top_k))
+        _, rows = index.search(emb, candidate_pool(ranking, sizes is not None))
         for j in range(stop - start):
             part = slice(j * h, (j + 1) * h)
             size = None if sizes is None else box_size(sizes[start + j])
@@ -88,8 +92,9 @@ def pipeline_scores(encoder, benchmark, context, headings: int, rerank: int) -> 
     scores = np.empty((benchmark.num_queries, benchmark.num_cads), dtype=np.float32)
     top_geometry = np.zeros(benchmark.num_queries)  # what the service's confidence reads
     t0 = time.perf_counter()
+    # every re-ranked candidate in its served order, so recall@100 reads the served ranking
     ranked_all = ranked_rows(encoder, index, benchmark.query_occupancy, benchmark.query_scale, headings,
-                             rerank, 5, context.batch_size, sizes=benchmark.query_sizes)
+                             rerank, max(rerank, 5), context.batch_size, sizes=benchmark.query_sizes)
     for i, (ranked, emb) in enumerate(ranked_all):
         row_scores = (emb @ index.embeddings.T).max(axis=0)  # best cosine, in [-1, 1]
         row_scores[ranked.rows] = 2.0 + ranked.score

@@ -146,3 +146,11 @@ def test_instance_crops_hold_a_part_of_the_box_crops_points(realdata):
     assert sum(i.points < b.points for b, i in zip(box, inst, strict=True)) > len(box) // 2
     with pytest.raises(ValueError, match="crop"):
         scene_queries(realdata, 32, "segment")
+
+
+def test_run_check_refuses_negative_size_settings_before_reading_anything(tmp_path):
+    from evaluation.realcheck import run_check
+
+    for option in ("size_tau", "size_prior"):
+        with pytest.raises(ValueError, match=f"`{option}` must be >= 0"):
+            run_check(None, tmp_path, tmp_path, None, **{option: -1.0})

@@ -127,3 +127,41 @@ def test_the_box_size_moves_the_cad_of_its_real_size_up_and_leaves_the_geometry_
     assert sized.score[1] == pytest.approx((1 - w) * g * np.exp(-np.log(1 / 3) ** 2 / SIZE_TAU**2) + w * 1.0)
     assert sized.score[0] == pytest.approx((1 - w) * g + w * 0.8)
     assert box_size(size) == size and box_size(50.0) is None and box_size(0.01) is None  # centimetres, millimetres
+
+
+def test_the_size_prior_chooses_which_candidates_are_re_ranked():
+    """Three CADs, re-rank 2: by cosine alone the two of the wrong size are re-ranked and the
+    right-sized one (third by cosine) is never scored; the size prior swaps it in for the worst
+    cosine of the wrong size, exactly where cos - mu ln(ratio)^2 says so. No size, the prior at 0
+    or the size term off (`real_size: false`) leave the choice to the cosine."""
+    from dataclasses import replace
+
+    from geometry.overlap import surface_shell
+    from index.rerank import SIZE_POOL, SIZE_PRIOR, candidate_pool
+
+    solid = np.zeros((32, 32, 32), bool)
+    solid[4:28, 4:20, 6:26] = True
+    base = np.array([0.5, 0.35, 0.4])
+    recs = [CadRecord(f"s/m{i}", "s", f"m{i}", "chair", "", (0.0, 0.0, 0.0), (1.0, 0.7, 0.8), tuple(base * k))
+            for i, k in enumerate((3.0, 2.0, 1.0))]
+    emb = np.array([[1.0, 0.0], [0.95, np.sqrt(1 - 0.95**2)], [0.9, np.sqrt(1 - 0.9**2)]], np.float32)
+    index = CadIndex(emb, recs, grids=pack_grids(surface_shell(np.stack([solid] * 3))))
+    q, qs, qe = solid[None], index.scales[:1].astype(np.float32), np.array([[1.0, 0.0]], np.float32)
+    rows, size = np.array([[0, 1, 2]]), float(np.linalg.norm(base))
+    ranking = Ranking(3, 2)
+    assert SIZE_PRIOR > 0 and ranking.size_prior == SIZE_PRIOR
+    prior = rank_candidates(index, q, qs, qe, rows, ranking, size)
+    chosen_by = emb[:, 0] - SIZE_PRIOR * np.log([3.0, 2.0, 1.0]) ** 2
+    expect = sorted(np.argsort(-chosen_by, kind="stable")[:2].tolist())
+    assert expect == [1, 2]  # the 2x one stays in at mu 0.4 (0.95 - 0.19 > 1 - 0.48)
+    assert sorted(prior.rows.tolist()) == expect and 2 == prior.rows[0]  # re-ranked, it leads on size
+    for other in (rank_candidates(index, q, qs, qe, rows, ranking),
+                  rank_candidates(index, q, qs, qe, rows, replace(ranking, size_prior=0.0), size),
+                  rank_candidates(index, q, qs, qe, rows, replace(ranking, size_tau=None), size)):
+        assert sorted(other.rows.tolist()) == [0, 1]
+    # FAISS is asked for SIZE_POOL times the re-ranked candidates only when the prior will choose
+    assert candidate_pool(Ranking(5, 200)) == 200 * SIZE_POOL
+    assert candidate_pool(Ranking(5, 200), sized=False) == 200
+    assert candidate_pool(Ranking(10, 0)) == 10  # learned only: the cosine order, no prior
+    assert candidate_pool(replace(Ranking(5, 200), size_tau=None)) == 200
+    assert candidate_pool(Ranking(300, 200)) == 300 * SIZE_POOL

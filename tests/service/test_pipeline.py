@@ -78,8 +78,6 @@ def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candid
     the size agreement exp(-ln(box diagonal / CAD's real diagonal)^2 / tau^2) with the CAD's
     real size read from its params file (1 without ``box_size``), the cosine from the served
     encoder. The reported geometry leaves the size agreement out."""
-    import json
-
     from index.rerank import COSINE_WEIGHT, EXCESS, FLOOR_LAYERS, SCALE_TAU, SIZE_TAU
     from model.encoder import embed_numpy
 
@@ -99,14 +97,41 @@ def _reference_rerank(client, cad_db, helpers, query_grids, query_scales, candid
             geometry = overlap * np.exp(-np.sum((s_q - s_c) ** 2) / SCALE_TAU**2)
             size = 1.0
             if box_size is not None:
-                params = cad_db / cad_id / "models" / "model_normalized.params.json"
-                real = np.linalg.norm(json.loads(params.read_text())["metric_extents"])
-                size = np.exp(-np.log(box_size / real) ** 2 / SIZE_TAU**2)
+                size = np.exp(-np.log(box_size / _real_diagonal(cad_db, cad_id)) ** 2 / SIZE_TAU**2)
             score = (1 - COSINE_WEIGHT) * geometry * size + COSINE_WEIGHT * min(max(float(e @ cad_emb), 0.0), 1.0)
             best = max(best, (score, geometry))
         out.append((cad_id, *best))
     out.sort(key=lambda t: -t[1])  # stable: ties keep the cosine order of `candidates`
     return out[:top_k]
+
+
+def _real_diagonal(cad_db, cad_id):
+    """A CAD's real box diagonal in metres, read from its params file."""
+    import json
+
+    params = cad_db / cad_id / "models" / "model_normalized.params.json"
+    return float(np.linalg.norm(json.loads(params.read_text())["metric_extents"]))
+
+
+def _reference_candidates(client, cad_db, query_grids, query_scales, n, box_size=None):
+    """Naive numpy: the CADs re-ranking chooses among the learned candidates, in cosine order:
+    each heading's SIZE_POOL n best by cosine (n without a size), of those the n best by best-heading
+    cosine - mu ln(box diagonal / CAD's real diagonal)^2."""
+    from index.rerank import SIZE_POOL, SIZE_PRIOR
+    from model.encoder import embed_numpy
+
+    serving = client.app.state.holder.current
+    emb = embed_numpy(serving.encoder, np.stack(query_grids), np.stack(query_scales).astype(np.float32))
+    cos = emb @ serving.index.embeddings.T  # (H, C)
+    pool = n * SIZE_POOL if box_size is not None else n
+    rows = sorted({int(r) for h in cos for r in np.argsort(-h, kind="stable")[:pool]})
+    ids = [serving.index.records[r].cad_id for r in rows]
+    best = cos[:, rows].max(axis=0)
+    chosen_by = best.copy()
+    if box_size is not None:
+        chosen_by -= SIZE_PRIOR * np.log([box_size / _real_diagonal(cad_db, c) for c in ids]) ** 2
+    keep = sorted(range(len(rows)), key=lambda j: (-chosen_by[j], rows[j]))[:n]
+    return [ids[j] for j in sorted(keep, key=lambda j: (-best[j], rows[j]))]
 
 
 @pytest.mark.parametrize(("headings", "real_size"), [(1, True), (4, True), (4, False)])
@@ -116,8 +141,6 @@ def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, he
     noisy = points + rng.normal(scale=0.02, size=points.shape)  # not its own grid: a real ranking
     obj = {"points": noisy.tolist(), "box": _box_json(box)}
     n = 20
-    learned = _post(client, [obj], top_k=n, rerank=0, heading_search=headings)["results"][0]["matches"]
-    candidates = [m["cad_id"] for m in learned]  # the n best by (best-heading) cosine
     reranked = _post(client, [obj], top_k=10, rerank=n, heading_search=headings,
                      real_size=real_size)["results"][0]["matches"]
 
@@ -128,8 +151,11 @@ def test_rerank_order_is_the_naive_reference(client, cad_db, db_ids, helpers, he
     turns = {1: [0], 4: [0, 1, 2, 3]}[headings]
     grids = [turn_grid(grid.occupancy, k) for k in turns]
     scales = [turn_scale(grid.scale, k) for k in turns]
-    reference = _reference_rerank(client, cad_db, helpers, grids, scales, candidates, 10,
-                                  float(np.linalg.norm(box.extents)) if real_size else None)
+    size = float(np.linalg.norm(box.extents)) if real_size else None
+    candidates = _reference_candidates(client, cad_db, grids, scales, n, size)
+    if real_size:  # the size prior chose other candidates than the n best cosines
+        assert candidates != _reference_candidates(client, cad_db, grids, scales, n)
+    reference = _reference_rerank(client, cad_db, helpers, grids, scales, candidates, 10, size)
     assert [m["cad_id"] for m in reranked] == [c for c, _, _ in reference]
     assert np.allclose([m["score"] for m in reranked], [s for _, s, _ in reference], atol=1e-5)
     assert np.allclose([m["geometry"] for m in reranked], [g for _, _, g in reference], atol=1e-6)
