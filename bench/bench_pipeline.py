@@ -148,8 +148,10 @@ def main() -> int:
                           f"p99 {np.percentile(a, 99):.1f} ms ({n} requests)", flush=True)
     finally:
         stop_server(proc)
+    from index.faiss_index import set_faiss_threads
     from index.rerank import RERANK
 
+    set_faiss_threads(1)  # as a served process searches (Settings.faiss_threads), not all cores
     for n, boxes in [(n, 1) for n in sorted({100, RERANK, 400})] + [(RERANK, 4)]:
         p50, p99 = rerank_step(args.cache, n, box_search=boxes)
         print(f"re-ranking step alone (4 headings, N = {n}, box_search {boxes}, real size on): "

@@ -97,6 +97,8 @@ def main() -> int:
         EXCESS,
         FLOOR_LAYERS,
         HEADING_TURNS,
+        SIZE_POOL,
+        SIZE_PRIOR,
         SIZE_TAU,
         Ranking,
         box_size,
@@ -151,8 +153,10 @@ def main() -> int:
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
                  extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
-                 floor=None, size_tau=SIZE_TAU, prior=0.0, pool=1):
+                 floor=None, size_tau=SIZE_TAU, prior=None, pool=None):
         floor = (FLOOR_LAYERS if args.floor_layers is None else args.floor_layers) if floor is None else floor
+        prior = SIZE_PRIOR if prior is None else prior  # the service's candidate choice unless a variant says
+        pool = (SIZE_POOL if prior > 0 and rerank > 0 else 1) if pool is None else pool
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
@@ -167,7 +171,7 @@ def main() -> int:
             best = cos.max(axis=0)
             n = max(rerank, 5)
             chosen_by = best
-            if prior and sizes[i] is not None:  # the size prior of the candidate choice (Ranking.size_prior)
+            if prior and rerank > 0 and size_tau is not None and sizes[i] is not None:  # the size prior of the candidate choice (Ranking.size_prior)
                 chosen_by = best + prior * np.log(size_agreement(sizes[i], index.metric_sizes, 1.0))
             top = np.argsort(-chosen_by, kind="stable")[:n]
             recall.append(bool(gt_sets[i] & set(top.tolist())))
@@ -243,7 +247,7 @@ def main() -> int:
                   dict(served, boxes=BOX_SEARCH[4], shifts=[(0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)])],
         "excess": [dict(served, excess=w) for w in (1.0, 0.75, 0.5, 0.35, 0.25, 0.0)],
         "floor": [dict(served, floor=n) for n in (0, 2, 3, 4)],
-        "size": [dict(served, size_tau=t) for t in (None, 2.0, 1.5, 1.0, 0.7, 0.5)],
+        "size": [dict(served, size_tau=t, prior=0.0) for t in (None, 2.0, 1.5, 1.0, 0.7, 0.5)],
         "prior": [dict(served, size_tau=1.0, prior=mu, pool=p) for mu, p in
                   ((0.0, 1), (0.05, 2), (0.1, 2), (0.2, 2), (0.4, 2), (0.2, 4))],
         "prior2": [dict(served, size_tau=1.0, prior=mu, pool=p) for mu, p in ((0.4, 1), (0.8, 2), (1.6, 2))]
