@@ -82,7 +82,7 @@ SIZE_POOL = 2
 """How many times ``rerank`` rows FAISS returns per heading when the size prior chooses among them."""
 
 
-def candidate_pool(ranking: "Ranking", sized: bool = True) -> int:
+def candidate_pool(ranking: Ranking, sized: bool = True) -> int:
     """Rows to ask FAISS for per heading: what the ranking keeps and re-ranks, ``SIZE_POOL``
     times more when the size prior will choose the re-ranked ones among them (``sized``: the
     query has a real size)."""

@@ -374,8 +374,9 @@ class RetrieveRequest(_Strict):
     real_size: bool = Field(
         True, strict=True,
         description="compare the size of the object's box, read in metres, with each CAD's real size "
-        "where the catalog gives one (a CAD without one counts as its category's median); re-ranked "
-        f"scores only. Off for a voxel object sent without a box, for a box whose diagonal lies outside "
+        "where the catalog gives one (a CAD without one counts as its category's median): in the re-ranked "
+        "score, and in choosing which learned candidates are re-ranked; with `rerank` > 0 only. Off for a "
+        "voxel object sent without a box, for a box whose diagonal lies outside "
         f"{SIZE_RANGE[0]}-{SIZE_RANGE[1]} m (with a warning), and with false: for coordinates in other units",
     )
     min_score: float = Field(
