@@ -297,7 +297,8 @@ def _voxels_in_order(tasks: list, workers: int):
         return
     from cadret.pool import worker_pool
 
-    with worker_pool(min(workers, len(tasks))) as pool:
+    # trimesh (load_mesh's lazy import) may be mid-import in a request thread of the server
+    with worker_pool(min(workers, len(tasks)), preload=("trimesh",)) as pool:
         # ordered and lazy: rows stay in catalog order, and only a few grids wait in memory
         yield from pool.imap(cached_voxels, tasks, chunksize=8)
 
