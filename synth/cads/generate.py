@@ -143,7 +143,8 @@ def _run(tasks: list, workers: int, progress: bool) -> list[dict]:
     else:
         from cadret.pool import worker_pool
 
-        with worker_pool(workers) as pool:
+        # the service generates its default database while request threads may import
+        with worker_pool(workers, preload=("synth.cads.cad_model",)) as pool:
             for e in pool.imap_unordered(_write_model, tasks, chunksize=16):
                 entries.append(e)
                 if bar:
