@@ -71,7 +71,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings", "prior-blend"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--floor-layers", type=int, default=None,
@@ -252,6 +252,7 @@ def main() -> int:
                   ((0.0, 1), (0.05, 2), (0.1, 2), (0.2, 2), (0.4, 2), (0.2, 4))],
         "prior-settings": [served] + [dict(served, size_tau=t) for t in (2.0, 1.5, 0.7)]
         + [dict(served, rerank=n) for n in (100, 400)],
+        "prior-blend": [dict(served, blend=b) for b in (0.05, 0.2, 0.3)],
         "prior2": [dict(served, size_tau=1.0, prior=mu, pool=p) for mu, p in ((0.4, 1), (0.8, 2), (1.6, 2))]
         + [dict(served, headings=1, size_tau=1.0, prior=mu, pool=p) for mu, p in ((0.0, 1), (0.4, 1), (0.4, 2))],
         "quota": [served, dict(served, quota=True), dict(served, rerank=400, quota=True)],
