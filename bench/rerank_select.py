@@ -90,7 +90,7 @@ def main() -> int:
 
     from evaluation.baselines.rerank import database_index
     from evaluation.metrics import per_query_metrics, rank_from_scores, summarize
-    from geometry.overlap import size_agreement, turn_grid, turn_scale
+    from geometry.overlap import turn_grid, turn_scale
     from index.rerank import (
         BOX_SCALES,
         BOX_SEARCH,
@@ -102,6 +102,7 @@ def main() -> int:
         SIZE_TAU,
         Ranking,
         box_size,
+        candidate_scores,
         rank_candidates,
     )
     from model.checkpoint import load_checkpoint
@@ -170,9 +171,8 @@ def main() -> int:
             cos = all_cos[i, turns]  # (H, C)
             best = cos.max(axis=0)
             n = max(rerank, 5)
-            chosen_by = best
-            if prior and rerank > 0 and size_tau is not None and sizes[i] is not None:  # the size prior of the candidate choice (Ranking.size_prior)
-                chosen_by = best + prior * np.log(size_agreement(sizes[i], index.metric_sizes, 1.0))
+            # the n the service would re-rank, had FAISS returned the whole database
+            chosen_by = candidate_scores(best, sizes[i], index.metric_sizes, ranking) if rerank > 0 else best
             top = np.argsort(-chosen_by, kind="stable")[:n]
             recall.append(bool(gt_sets[i] & set(top.tolist())))
             rows = np.argsort(-cos, axis=1, kind="stable")[:, :n * pool]

@@ -205,8 +205,9 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     ``headings=1, rerank=0`` is the learned embedding alone) in ``box_search`` boxes each.
     With ``teacher`` (a proxy source) the brute-force proxy ranks instead (``teacher_ranking``), and
     no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
-    ``scene_queries``'. ``size_tau``: the re-rank's real-size width (None: the service's; 0: off); ``size_prior``: the size's weight
-    in choosing the re-ranked candidates (None: the service's; 0: off)."""
+    ``scene_queries``'. ``size_tau``: the re-rank's real-size width (None: the service's; 0: off);
+    ``size_prior``: the size's weight in choosing the re-ranked candidates (None: the service's;
+    0: off)."""
     from evaluation.baselines.rerank import database_index, ranked_rows
     from index.rerank import EXCESS, FLOOR_LAYERS, RERANK, SIZE_PRIOR, SIZE_TAU
     from model.checkpoint import load_checkpoint

@@ -91,6 +91,16 @@ def candidate_pool(ranking: Ranking, sized: bool = True) -> int:
     return n * SIZE_POOL if prior else n
 
 
+def candidate_scores(cosines: np.ndarray, size: float | None, cad_sizes: np.ndarray,
+                     ranking: Ranking) -> np.ndarray:
+    """Returns (C,) what the re-ranked candidates are chosen by: each CAD's best cosine, minus
+    ``ranking.size_prior`` ln(size / d_c)^2 when the query's box has a real ``size`` and the
+    ranking compares sizes (a CAD of unknown size loses nothing)."""
+    if size is None or not ranking.size_prior > 0 or ranking.size_tau is None:
+        return cosines
+    return cosines + ranking.size_prior * np.log(size_agreement(size, cad_sizes, 1.0))
+
+
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
 
@@ -215,9 +225,7 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
     cosines = embeddings @ index.embeddings[cand].T  # (H, C), exact for every heading
     has_grids = index.grids is not None
     if ranking.rerank > 0 and has_grids:
-        chosen_by = cosines.max(axis=0)
-        if size is not None and ranking.size_prior > 0 and ranking.size_tau is not None:
-            chosen_by = chosen_by + ranking.size_prior * np.log(size_agreement(size, index.metric_sizes[cand], 1.0))
+        chosen_by = candidate_scores(cosines.max(axis=0), size, index.metric_sizes[cand], ranking)
         keep = np.lexsort((cand, -chosen_by))[:ranking.rerank]
         cand, cosines = cand[keep], cosines[:, keep]
         geometry = geometry_scores(index, cand, grids, scales, ranking)  # (H, C)
