@@ -30,6 +30,10 @@ def register_scans(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         "and clutter; holes: default + materials the sensor cannot read; coarse: default "
                         "fused in 4 cm voxels (docs/SCANS.md, Sim-to-real)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--sources", default=None, metavar="DIR",
+                   help="scan these models (a ShapeNet-layout folder, e.g. real ShapeNet models): "
+                        "scenes hold only its categories, every object an altered model of it; "
+                        "put them in --cads too so that the ground truth can name them")
     p.set_defaults(func=_run)
     return p
 
@@ -41,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
 
     manifest = run_scans(args.cads, args.out, scenes=args.scenes, seed=args.seed,
                          protocol=args.protocol, boxes=args.boxes, preset=args.preset,
-                         workers=args.workers, progress=sys.stderr.isatty())
+                         workers=args.workers, progress=sys.stderr.isatty(), sources=args.sources)
     objs = manifest["objects"]
     t = manifest["_timing_s"]
     print(f"synth scans: {manifest['scenes']} scenes, objects train/val/test = "

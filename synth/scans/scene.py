@@ -45,6 +45,8 @@ class SceneJob:
     boxes: str  # "gt" or "predicted"
     out_dir: str  # scans folder of the staging output
     database: dict[str, list[tuple[str, str]]] = field(default_factory=dict)  # synset -> (cad_id, mesh path)
+    # synset -> (cad_id, mesh path): every object of these categories is one of these, altered
+    sources: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
 
 
 @dataclass
@@ -74,9 +76,9 @@ def _choose_objects(job: SceneJob, rng: np.random.Generator) -> list[tuple[str, 
         synset = CATEGORY_SYNSETS[names[int(rng.choice(len(names), p=w / w.sum()))]]
         mesh = fresh_mesh(synset, rng)
         source = "fresh"
-        db = job.database.get(synset, [])
-        if db and rng.random() < cfg.altered_share:
-            cad_id, path = db[int(rng.integers(len(db)))]
+        pool = job.sources.get(synset) or job.database.get(synset, [])
+        if synset in job.sources or (pool and rng.random() < cfg.altered_share):
+            cad_id, path = pool[int(rng.integers(len(pool)))]
             mesh = alter_mesh(load_mesh(path), mesh.bounding_box.extents, rng)
             source = f"altered:{cad_id}"
         out.append((synset, mesh, source))

@@ -151,8 +151,14 @@ def run_scans(
     workers: int = 1,
     config: ScanConfig | None = None,
     progress: bool = False,
+    sources: str | os.PathLike | None = None,
 ) -> dict:
-    """Simulates a scan dataset into `out` and returns its manifest (also `out/manifest.json`)."""
+    """Simulates a scan dataset into `out` and returns its manifest (also `out/manifest.json`).
+
+    sources: a ShapeNet-layout folder (say, real ShapeNet models) whose models are what gets
+    scanned: scenes hold only its categories, every object an altered model of it. Its models
+    should also be in `cads` for the ground truth to be able to name them.
+    """
     if protocol not in ("seen", "unseen"):
         raise ValueError(f"`protocol` must be 'seen' or 'unseen', got {protocol!r}")
     if boxes not in ("gt", "predicted"):
@@ -177,22 +183,42 @@ def run_scans(
     missing = [SYNSET_NAMES[s] for s in database if s not in available_synsets()]
     if missing:
         raise ValueError(f"synth.cads has no procedural family for: {', '.join(missing)}")
+    scanned = _read_sources(sources, protocol) if sources is not None else {}
 
     t0 = time.perf_counter()
     # a crashed or interrupted run leaves nothing behind that could look complete
     with staged_folder(out_dir, "scans") as staging:
         manifest = _simulate_into(staging, database, cfg, scenes, seed, protocol, boxes,
-                                  preset, workers, progress, t0)
+                                  preset, workers, progress, t0, scanned)
     manifest["_timing_s"]["total"] = round(time.perf_counter() - t0, 2)
     return manifest
 
 
+def _read_sources(sources: str | os.PathLike, protocol: str) -> dict[str, list[tuple[str, str]]]:
+    """Returns synset -> (cad_id, mesh path) of the `sources` models the simulator knows the category of."""
+    from readers.shapenet import read_catalog
+
+    folder = Path(sources)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"`--sources`: no such folder: {folder}")
+    out: dict[str, list[tuple[str, str]]] = {}
+    for e in read_catalog(folder):
+        if e.synset in SYNSET_NAMES:
+            out.setdefault(e.synset, []).append((e.cad_id, str(e.mesh_path)))
+    for split in ("train", "val", "test"):
+        if not {CATEGORY_SYNSETS[c] for c in protocol_categories(protocol, split)} & set(out):
+            raise ValueError(f"`--sources`: {folder} holds no model of a category the {protocol} "
+                             f"protocol's {split} scenes may hold")
+    return out
+
+
 def _simulate_into(staging: Path, database: dict, cfg: ScanConfig, scenes: int,
                    seed: int, protocol: str, boxes: str, preset: str, workers: int,
-                   progress: bool, t0: float) -> dict:
+                   progress: bool, t0: float, scanned: dict) -> dict:
     cad_info = _voxelize_database(database, cfg, workers, progress)
     t_db = time.perf_counter() - t0
-    results = _simulate_scenes(staging, database, cfg, scenes, seed, protocol, boxes, workers, progress)
+    results = _simulate_scenes(staging, database, cfg, scenes, seed, protocol, boxes, workers,
+                               progress, scanned)
     t_scenes = time.perf_counter() - t0 - t_db
     gt = _rank_ground_truth(results, database, cad_info, cfg)
     counts = _write_dataset(staging, results, gt, cad_info, cfg, protocol)
@@ -204,6 +230,8 @@ def _simulate_into(staging: Path, database: dict, cfg: ScanConfig, scenes: int,
         "config": _jsonable(replace(cfg).to_dict()), "files": _file_hashes(staging),
         "altered_objects": sum(1 for r in results for o in r.objects if o["source"] != "fresh"),
     }
+    if scanned:
+        manifest["sources"] = {SYNSET_NAMES[s]: len(v) for s, v in sorted(scanned.items())}
     write_manifest(staging / "manifest.json", manifest)  # last: the run is complete
     manifest["_timing_s"] = {"database": round(t_db, 2), "scenes": round(t_scenes, 2)}
     return manifest
@@ -217,13 +245,20 @@ def _voxelize_database(database: dict, cfg: ScanConfig, workers: int, progress: 
 
 
 def _simulate_scenes(staging: Path, database: dict, cfg: ScanConfig, scenes: int, seed: int,
-                     protocol: str, boxes: str, workers: int, progress: bool) -> list[SceneResult]:
+                     protocol: str, boxes: str, workers: int, progress: bool,
+                     scanned: dict) -> list[SceneResult]:
     """Simulates every scene into `staging/scans`; returns the results in scene order."""
     splits = assign_splits(scenes, seed, cfg.splits)
     db_paths = {s: [(e.cad_id, str(e.mesh_path)) for e in database[s]] for s in database}
+
+    def categories(split: str) -> tuple[str, ...]:
+        names = protocol_categories(protocol, split)
+        return tuple(n for n in names if CATEGORY_SYNSETS[n] in scanned) if scanned else names
+
     jobs = [SceneJob(scene_id=f"scene{i:04d}_00", split=splits[i], seed=scene_seed(seed, i),
-                     categories=protocol_categories(protocol, splits[i]), config=cfg, boxes=boxes,
-                     out_dir=str(staging / "scans"), database=db_paths) for i in range(scenes)]
+                     categories=categories(splits[i]), config=cfg, boxes=boxes,
+                     out_dir=str(staging / "scans"), database=db_paths, sources=scanned)
+            for i in range(scenes)]
     return list(_pool_map(_run_scene, jobs, workers, "scenes", progress))
 
 

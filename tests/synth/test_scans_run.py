@@ -153,6 +153,37 @@ def test_predicted_boxes_differ_from_ground_truth_by_detector_sized_errors(proto
     assert np.all((ratios > 0.6) & (ratios < 1.6)) and not np.allclose(ratios, 1.0)
 
 
+def test_sources_are_what_gets_scanned(protocol_cads, tmp_path):
+    """`sources`: scenes hold only the source folder's categories, every object one of its models altered."""
+    from readers.ground_truth import read_ground_truth
+    from synth.scans.simulate import run_scans
+
+    src = tmp_path / "src"
+    chosen = {}
+    for name, n in (("chair", 2), ("table", 1)):
+        synset = CATEGORY_SYNSETS[name]
+        (src / synset).mkdir(parents=True)
+        for model in sorted((protocol_cads / synset).iterdir())[:n]:
+            (src / synset / model.name).symlink_to(model, target_is_directory=True)
+            chosen[f"{synset}/{model.name}"] = synset
+    out = tmp_path / "scanned"
+    manifest = run_scans(protocol_cads, out, scenes=SCENES, seed=2, preset="tiny", sources=src)
+    assert manifest["sources"] == {"chair": 2, "table": 1}
+    objects = read_ground_truth(out / "evaluation.json")
+    assert len(objects) == sum(manifest["objects"].values()) > 0
+    for key, obj in objects.items():
+        source = obj.source.removeprefix("altered:")
+        assert source in chosen, (key, obj.source)
+        assert obj.category == chosen[source]
+        # an altered model stays closest to its own CAD (the ground truth is ranked independently)
+        assert source in obj.cad_ids, key
+    with pytest.raises(ValueError, match="sources"):
+        run_scans(protocol_cads, tmp_path / "o5", scenes=SCENES, preset="tiny",
+                  protocol="unseen", sources=src)  # chairs and tables: no unseen-test category
+    with pytest.raises(FileNotFoundError, match="sources"):
+        run_scans(protocol_cads, tmp_path / "o6", scenes=SCENES, preset="tiny", sources=tmp_path / "none")
+
+
 def test_bad_cad_folders_fail_before_any_work(protocol_cads, tmp_path):
     import shutil
 
