@@ -3,7 +3,7 @@
 # 4 proxy neighbours, proxy 0.5 / 0.5, seed 0, one thread) with the extra `cadret train` options
 # given, then the four validations every arm of that page reports: the 194 validation objects,
 # the 880 held-out seed-9 objects in true, fitted (to the points; to the floor, `_fitf`) and detector
-# boxes, and the real scene.
+# boxes, the real ShapeNet models scanned (when bench/realcad_set.sh has made them) and the real scene.
 #
 #   bench/ab_arm.sh NAME STEPS [cadret train options...]      e.g. bench/ab_arm.sh REFIT 450 --refit 0.5 --refit-scans DIR
 #
@@ -37,5 +37,9 @@ for set in "" _fitc _fitf _pred; do
   "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DB" --scans "$DATA/scans_seen_v9$set" --split train \
     --voxel-cache "$VOX" --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.v9$set.txt" 2>&1
 done
+if [ -f "$DATA/scans_realcad/manifest.json" ]; then  # the real ShapeNet models scanned (bench/realcad_set.sh)
+  "$BIN/python" bench/rerank_select.py --checkpoint "$CK" --cads "$DATA/realcad_db" --scans "$DATA/scans_realcad" --split train \
+    --voxel-cache "$VOX" --threads 1 --variants checkpoint "${FL[@]}" > "$OUT/$NAME.realcad.txt" 2>&1
+fi
 "$BIN/cadret" evaluate-real --checkpoint "$CK" --cads "$DB" --voxel-cache "$VOX" "${FL[@]}" --json "$OUT/$NAME.real.json" > "$OUT/$NAME.real.log" 2>&1
 echo "$NAME: $(tail -n 1 "$OUT/$NAME.v9.txt")"

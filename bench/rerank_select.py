@@ -29,6 +29,13 @@ def val_benchmark(args):
     bench = split_benchmark(load_benchmark(check_inputs(args.cads, args.scans), args.voxel_cache), args.split)
     if args.max_queries and args.max_queries < bench.num_queries:
         bench = subset_queries(bench, args.max_queries, seed=0)
+    if args.objects != "all":  # the scanned objects of one source: fresh draws, or altered database CADs
+        from readers.ground_truth import read_ground_truth
+
+        source = read_ground_truth(Path(args.scans) / "evaluation.json")
+        rows = np.array([i for i, k in enumerate(bench.queries.object_key)
+                         if (source[str(k)].source == "fresh") == (args.objects == "fresh")], dtype=int)
+        bench = replace(bench, queries=bench.queries.subset(rows), ground_truth=[bench.ground_truth[i] for i in rows])
     if args.query_grids == "raw-vertices":
         bench = replace(bench, queries=replace(bench.queries, occupancy=raw_vertex_grids(bench.queries, args.scans)))
     return bench
@@ -71,9 +78,11 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings", "prior-blend"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "nosize", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings", "prior-blend"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--objects", choices=("all", "fresh", "altered"), default="all",
+                   help="only the queries of fresh procedural objects, or of altered database CADs")
     p.add_argument("--floor-layers", type=int, default=None,
                    help="the bottom layers every variant's overlap leaves out (default: the service's; 0: every layer)")
     p.add_argument("--query-precision", choices=("float32", "bfloat16"), default="float32",
@@ -231,6 +240,8 @@ def main() -> int:
         "coarse": [served, dict(served, extra_coarse=50), dict(served, extra_coarse=200),
                    dict(served, rerank=0, extra_coarse=100)],
         "checkpoint": [dict(headings=1, rerank=0), dict(served, headings=1), served],
+        # a database whose CADs mostly have no real size (ShapeNet): the served pipeline without it too
+        "nosize": [dict(headings=1, rerank=0), dict(served, size_tau=None, prior=0.0), served],
         "shell": [served, dict(served, headings=1), solid_grids, served, dict(served, headings=1)],
         "align": [served, dict(served, boxes=BOX_SEARCH[4]),
                   dict(served, boxes=[(sx, 1, sz) for sx in (0.9, 1.0) for sz in (0.9, 1.0)]),
