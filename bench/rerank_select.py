@@ -78,7 +78,7 @@ def main() -> int:
                    help="raw-vertices: the queries as points queries of the scenes' mesh vertices")
     p.add_argument("--split", choices=("val", "train"), default="val",
                    help="train: a scan set the checkpoint was not trained on gives more queries")
-    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "nosize", "hprior", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings", "prior-blend"),
+    p.add_argument("--variants", default="default", choices=("default", "headings", "scale", "checkpoint", "nosize", "coarse", "shell", "shell-settings", "tolerant", "align", "n", "n400", "pool", "boxes2", "oracle", "quota", "box-search", "shift", "excess", "floor", "size", "prior", "prior2", "prior-settings", "prior-blend"),
                    help="default: the grid of the first selection; headings: 4-heading variants")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--objects", choices=("all", "fresh", "altered"), default="all",
@@ -105,7 +105,6 @@ def main() -> int:
         BOX_SEARCH,
         EXCESS,
         FLOOR_LAYERS,
-        HEADING_PRIOR,
         HEADING_TURNS,
         SIZE_POOL,
         SIZE_PRIOR,
@@ -164,17 +163,16 @@ def main() -> int:
 
     def evaluate(headings, rerank, overlap="iou", tau=0.2, heading_by="geometry", blend=0.0, extra_scale=0,
                  extra_coarse=0, boxes=None, oracle=False, quota=False, shifts=None, excess=EXCESS,
-                 floor=None, size_tau=SIZE_TAU, prior=None, pool=None, hprior=None):
+                 floor=None, size_tau=SIZE_TAU, prior=None, pool=None):
         floor = (FLOOR_LAYERS if args.floor_layers is None else args.floor_layers) if floor is None else floor
         prior = SIZE_PRIOR if prior is None else prior  # the service's candidate choice unless a variant says
-        hprior = HEADING_PRIOR if hprior is None else hprior
         pool = (SIZE_POOL if prior > 0 and rerank > 0 else 1) if pool is None else pool
         turns = list(HEADING_TURNS[headings])
         ranking = Ranking(top_k=max(rerank, 5), rerank=rerank + (extra_scale + extra_coarse) * len(turns),
                           overlap=overlap, scale_tau=tau, cosine_weight=blend,
                           heading_by="cosine" if heading_by == "cosine" else "score",
                           box_scales=BOX_SCALES if boxes is None else tuple(tuple(b) for b in boxes), excess=excess,
-                          floor_layers=floor, size_tau=size_tau, size_prior=prior, heading_prior=hprior)
+                          floor_layers=floor, size_tau=size_tau, size_prior=prior)
         scores = np.empty((bench.num_queries, bench.num_cads), dtype=np.float32)
         recall = []
         t0 = time.perf_counter()
@@ -209,8 +207,7 @@ def main() -> int:
                 rows = np.repeat(rows, len(shifts), axis=0)
             ranked = rank_candidates(index, g, sc, e, rows, ranking, sizes[i])
             row_scores = best.copy()
-            # the served order (with a heading prior it is not the reported scores' order)
-            row_scores[ranked.rows] = 2.0 + (ranked.score if not hprior else 1.0 - np.arange(ranked.rows.size) / ranked.rows.size)
+            row_scores[ranked.rows] = 2.0 + ranked.score
             scores[i] = row_scores
         ranked_all = rank_from_scores(scores)
         per_q = per_query_metrics(ranked_all, bench.ground_truth, bench.query_categories,
@@ -218,7 +215,7 @@ def main() -> int:
         m = summarize(per_q, bench.query_categories)["metrics"]
         ms = (time.perf_counter() - t0) / bench.num_queries * 1e3
         print(f"{'oracle ' if oracle else ''}{'quota ' if quota else ''}headings {headings} rerank {rerank:>3} overlap {overlap:>8} tau {tau:<4} heading_by "
-              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor} size {size_tau} prior {prior} pool {pool}{f' hprior {hprior}' if hprior else ''}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
+              f"{heading_by:>8} blend {blend:<4} boxes {len(ranking.box_scales)} excess {excess} floor {floor} size {size_tau} prior {prior} pool {pool}: top1 {m['top1']:.3f} top5 {m['top5']:.3f} "
               f"cat {m['cat']:.3f} recall@{max(rerank, 5)} {np.mean(recall):.3f} ({ms:.1f} ms/query)",
               flush=True)
 
@@ -244,7 +241,6 @@ def main() -> int:
                    dict(served, rerank=0, extra_coarse=100)],
         "checkpoint": [dict(headings=1, rerank=0), dict(served, headings=1), served],
         # a database whose CADs mostly have no real size (ShapeNet): the served pipeline without it too
-        "hprior": [dict(served, hprior=h) for h in (0.0, 0.01, 0.02, 0.04, 0.08)] + [dict(served, headings=1)],
         "nosize": [dict(headings=1, rerank=0), dict(served, size_tau=None, prior=0.0), served],
         "shell": [served, dict(served, headings=1), solid_grids, served, dict(served, headings=1)],
         "align": [served, dict(served, boxes=BOX_SEARCH[4]),

@@ -110,8 +110,6 @@ def register(subparsers) -> None:
     r.add_argument("--size-prior", type=float, default=None,
                    help="re-ranking: weight of the real-size agreement in choosing the re-ranked candidates "
                    "(default: the service's; 0: by cosine alone)")
-    r.add_argument("--heading-prior", type=float, default=None,
-                   help="re-ranking: bonus of the box's own heading over its quarter turns (default: the service's; 0: off)")
     r.add_argument("--heading-by", choices=("score", "cosine"), default="score",
                    help="each CAD's heading by its re-rank score (the service) or by cosine")
     r.add_argument("--threads", type=int, default=2)

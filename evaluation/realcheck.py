@@ -197,7 +197,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
               crop: str = "box", teacher: str | None = None, proxy_cache: Path | None = None,
               teacher_shells: bool = False, depth: int = DEPTH, excess: float | None = None,
               floor_layers: int | None = None, size_tau: float | None = None,
-              size_prior: float | None = None, heading_prior: float | None = None) -> dict:
+              size_prior: float | None = None) -> dict:
     """Returns the real-data report (and writes the pictures when ``figures`` is set).
 
     Retrieval runs the served pipeline (``evaluation.baselines.rerank.ranked_rows``): ``headings``
@@ -207,9 +207,9 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     no checkpoint is read (``teacher_shells``: against the CADs' surface shells). ``crop`` is
     ``scene_queries``'. ``size_tau``: the re-rank's real-size width (None: the service's; 0: off);
     ``size_prior``: the size's weight in choosing the re-ranked candidates (None: the service's;
-    0: off); ``heading_prior``: the box's own heading's bonus in the re-rank (None: the service's)."""
+    0: off)."""
     from evaluation.baselines.rerank import database_index, ranked_rows
-    from index.rerank import EXCESS, FLOOR_LAYERS, HEADING_PRIOR, RERANK, SIZE_PRIOR, SIZE_TAU
+    from index.rerank import EXCESS, FLOOR_LAYERS, RERANK, SIZE_PRIOR, SIZE_TAU
     from model.checkpoint import load_checkpoint
     from model.encoder import embed_numpy
 
@@ -222,9 +222,6 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
     if size_prior is not None and not size_prior >= 0:
         raise ValueError(f"`size_prior` must be >= 0 (0: off), got {size_prior!r}")
     size_prior = SIZE_PRIOR if size_prior is None else float(size_prior)
-    if heading_prior is not None and not heading_prior >= 0:
-        raise ValueError(f"`heading_prior` must be >= 0 (0: off), got {heading_prior!r}")
-    heading_prior = HEADING_PRIOR if heading_prior is None else float(heading_prior)
     if isinstance(floor_layers, bool) or not isinstance(floor_layers, int) or floor_layers < 0:
         raise ValueError(f"`floor_layers` must be an int >= 0, got {floor_layers!r}")
     if depth < 5:
@@ -252,8 +249,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
                                                    cosine_weight=cosine_weight, excess=excess,
                                                    floor_layers=floor_layers,
                                                    sizes=np.array([q.size for q in queries]),
-                                                   size_tau=size_tau, size_prior=size_prior,
-                                                   heading_prior=heading_prior)]
+                                                   size_tau=size_tau, size_prior=size_prior)]
     top5 = [r[:5] for r in ranked]
     rows = []
     for i, q in enumerate(queries):
@@ -274,8 +270,7 @@ def run_check(checkpoint: Path | None, cads_dir: Path, realdata: Path, voxel_cac
         "cads": str(cads_dir), "database_cads": len(ids), "heading_search": headings,
         **({} if teacher else {"rerank": rerank, "heading_by": heading_by, "box_search": box_search,
                                "cosine_weight": cosine_weight, "excess": excess,
-                               "floor_layers": floor_layers, "size_tau": size_tau, "size_prior": size_prior,
-                               "heading_prior": heading_prior}),
+                               "floor_layers": floor_layers, "size_tau": size_tau, "size_prior": size_prior}),
         "real_shapenet_cads": len(real.ids), "scored_instances": len(hits1),
         "category_agreement_top1": float(np.mean(hits1)) if hits1 else None,
         "category_agreement_top5": float(np.mean(hits5)) if hits5 else None,
@@ -338,7 +333,7 @@ def run_cli(args) -> int:
                        crop=args.crop, teacher=args.teacher, proxy_cache=args.proxy_cache,
                        teacher_shells=args.teacher_shells, depth=args.graded_depth, excess=args.excess,
                        floor_layers=args.floor_layers, size_tau=args.size_tau,
-                       size_prior=args.size_prior, heading_prior=args.heading_prior)
+                       size_prior=args.size_prior)
     report["instances_count"] = len(report["instances"])
     write_text_atomic(args.json, json.dumps(report, indent=1) + "\n")
     if args.markdown:

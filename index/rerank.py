@@ -101,10 +101,6 @@ def candidate_scores(cosines: np.ndarray, size: float | None, cad_sizes: np.ndar
     return cosines + ranking.size_prior * np.log(size_agreement(size, cad_sizes, 1.0))
 
 
-HEADING_PRIOR = 0.0
-"""Bonus of the box's own heading (the first searched) over the turned ones in the re-rank's order
-and heading choice: a box whose front is known wins ties against its quarter turns."""
-
 COSINE_WEIGHT = 0.1
 """Share of the (clipped) cosine in a re-ranked score: ``(1 - w) geometry + w cosine``."""
 
@@ -143,7 +139,6 @@ class Ranking:
     floor_layers: int = FLOOR_LAYERS  # bottom layers of both grids the overlap does not read
     size_tau: float | None = SIZE_TAU  # real-size agreement width; None: sizes not compared
     size_prior: float = SIZE_PRIOR  # weight of the size log-agreement in choosing the re-ranked candidates
-    heading_prior: float = HEADING_PRIOR  # added to the first heading's (the box as given) re-rank scores when ranking
 
 
 @dataclass(frozen=True)
@@ -239,14 +234,10 @@ def rank_candidates(index, grids: np.ndarray, scales: np.ndarray, embeddings: np
         if size is not None and ranking.size_tau is not None:
             sized = geometry * size_agreement(size, index.metric_sizes[cand], ranking.size_tau)[None]
         scores = (1.0 - w) * sized + w * np.clip(cosines, 0.0, 1.0)
-        ranked_by = scores
-        if ranking.heading_prior:
-            ranked_by = scores.copy()
-            ranked_by[0] += ranking.heading_prior
-        heading = _best_heading(cosines, ranked_by) if ranking.heading_by == "cosine" else _best_heading(ranked_by, cosines)
+        heading = _best_heading(cosines, scores) if ranking.heading_by == "cosine" else _best_heading(scores, cosines)
         cols = np.arange(cand.size)
         sim, geo, score = cosines[heading, cols], geometry[heading, cols], scores[heading, cols]
-        order = np.lexsort((cand, -sim, -ranked_by[heading, cols]))[:ranking.top_k]
+        order = np.lexsort((cand, -sim, -score))[:ranking.top_k]
         return Ranked(cand[order], heading[order], score[order], sim[order], geo[order])
     heading = _best_heading(cosines, cosines)
     sim = cosines[heading, np.arange(cand.size)]

@@ -37,20 +37,18 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
                 top_k: int, batch_size: int = 64, heading_by: str = "score", box_search: int = 1,
                 cosine_weight: float | None = None, excess: float | None = None,
                 floor_layers: int | None = None, sizes: np.ndarray | None = None, size_tau: float | None = SIZE_TAU,
-                size_prior: float | None = None, heading_prior: float | None = None):
+                size_prior: float | None = None):
     """Yields per query its ``index.rerank.Ranked`` and its embeddings under each heading: the
     served pipeline on (Q, R, R, R) grids with (Q, 3) proportions, ``batch_size`` at a time.
     ``sizes``: (Q,) the queries' box diagonals in metres (None: sizes not compared);
     ``size_tau``: the size term's width (None: off); ``size_prior``: the size's weight in choosing
-    the re-ranked candidates (None: the service's, ``index.rerank.SIZE_PRIOR``); ``heading_prior``:
-    the first heading's bonus in the re-rank (None: the service's, ``index.rerank.HEADING_PRIOR``)."""
+    the re-ranked candidates (None: the service's, ``index.rerank.SIZE_PRIOR``)."""
     from geometry.overlap import turn_grid, turn_scale
     from index.rerank import (
         BOX_SEARCH,
         COSINE_WEIGHT,
         EXCESS,
         FLOOR_LAYERS,
-        HEADING_PRIOR,
         HEADING_TURNS,
         SIZE_PRIOR,
         Ranking,
@@ -65,8 +63,7 @@ def ranked_rows(encoder, index, occupancy: np.ndarray, scale: np.ndarray, headin
                       cosine_weight=COSINE_WEIGHT if cosine_weight is None else cosine_weight,
                       excess=EXCESS if excess is None else excess,
                       floor_layers=FLOOR_LAYERS if floor_layers is None else floor_layers,
-                      size_tau=size_tau, size_prior=SIZE_PRIOR if size_prior is None else size_prior,
-                      heading_prior=HEADING_PRIOR if heading_prior is None else heading_prior)
+                      size_tau=size_tau, size_prior=SIZE_PRIOR if size_prior is None else size_prior)
     h = len(turns)
     for start in range(0, len(occupancy), batch_size):
         stop = min(start + batch_size, len(occupancy))

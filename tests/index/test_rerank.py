@@ -165,29 +165,3 @@ def test_the_size_prior_chooses_which_candidates_are_re_ranked():
     assert candidate_pool(Ranking(10, 0)) == 10  # learned only: the cosine order, no prior
     assert candidate_pool(replace(Ranking(5, 200), size_tau=None)) == 200
     assert candidate_pool(Ranking(300, 200)) == 300 * SIZE_POOL
-
-
-def test_heading_prior_prefers_the_box_as_given_by_exactly_its_margin():
-    index, grids = _index()
-    rng = np.random.default_rng(3)
-    q_grids, q_scales = grids[:4], index.scales[:4].astype(np.float32)
-    emb = rng.normal(size=(4, 16)).astype(np.float32)
-    emb /= np.linalg.norm(emb, axis=1, keepdims=True)
-    rows = np.tile(np.arange(index.size), (4, 1))
-    plain = rank_candidates(index, q_grids, q_scales, emb, rows, Ranking(30, 30))
-    assert np.array_equal(plain.rows, rank_candidates(index, q_grids, q_scales, emb, rows,
-                                                      Ranking(30, 30, heading_prior=0.0)).rows)
-    # a bonus beyond any score difference: every CAD at the box's own heading, ranked as by that heading alone
-    given = rank_candidates(index, q_grids, q_scales, emb, rows, Ranking(30, 30, heading_prior=2.0))
-    alone = rank_candidates(index, q_grids[:1], q_scales[:1], emb[:1], rows[:1], Ranking(30, 30))
-    assert (given.heading == 0).all()
-    assert np.array_equal(given.rows, alone.rows) and np.allclose(given.score, alone.score)
-    # CAD 1 is query heading 1's own grid: it wins there by a margin m over heading 0
-    pos = list(plain.rows).index(1)
-    assert plain.heading[pos] == 1
-    at0 = alone.score[list(alone.rows).index(1)]
-    m = plain.score[pos] - at0
-    assert m > 0.01
-    for prior, heading in ((m * 0.9, 1), (m * 1.1, 0)):
-        r = rank_candidates(index, q_grids, q_scales, emb, rows, Ranking(30, 30, heading_prior=prior))
-        assert r.heading[list(r.rows).index(1)] == heading
