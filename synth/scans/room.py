@@ -304,14 +304,18 @@ def _wall_spot(ext: np.ndarray, half: np.ndarray, floor: _Floor, config: RoomCon
     # yaw so that the front (world R_z(yaw) (0, 1, 0)) points into the room
     yaw = [0.0, np.pi / 2, np.pi, -np.pi / 2][wall]
     d = ext[2] / 2 + gap
+
+    def along(length: float) -> float:  # an object wider than the wall gets a spot the floor rejects
+        return float(rng.uniform(half[0], max(length - half[0], half[0])))
+
     if wall == 0:
-        xy = np.array([rng.uniform(half[0], sx - half[0]), d])
+        xy = np.array([along(sx), d])
     elif wall == 1:
-        xy = np.array([sx - d, rng.uniform(half[0], sy - half[0])])
+        xy = np.array([sx - d, along(sy)])
     elif wall == 2:
-        xy = np.array([rng.uniform(half[0], sx - half[0]), sy - d])
+        xy = np.array([along(sx), sy - d])
     else:
-        xy = np.array([d, rng.uniform(half[0], sy - half[0])])
+        xy = np.array([d, along(sy)])
     return xy, yaw
 
 

@@ -141,3 +141,13 @@ def test_floor_clutter_by_object_stands_next_to_an_object_without_overlap():
                 flags.append(near)
         against[name] = np.mean(flags)
     assert against["by_object"] > 0.8 and against["anywhere"] < 0.5, against
+
+
+def test_an_object_longer_than_the_room_is_left_out_not_a_crash():
+    """A wall spot for an object wider than the wall (a 600-scene unseen run hit it: `high - low < 0`)."""
+    long_box = trimesh.creation.box([3.6, 0.5, 0.6])  # longer than either wall of a 3.2 m room
+    chair = trimesh.creation.box([0.45, 0.8, 0.45])
+    room = layout_room([(CHAIR, long_box, "fresh"), (CHAIR, chair, "fresh")], np.random.default_rng(0),
+                       RoomConfig(size_x=(3.2, 3.2), size_y=(3.2, 3.2), p_wall=1.0))
+    extents = sorted(tuple(np.round(o.box.extents, 2)) for o in room.objects)
+    assert extents == [(0.45, 0.8, 0.45)]
