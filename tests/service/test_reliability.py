@@ -77,18 +77,19 @@ def test_silent_and_partial_header_connections_are_closed_at_the_header_deadline
 
 
 def test_a_keep_alive_connection_that_stalls_its_next_headers_is_closed(make_live_server):
-    base = make_live_server(as_served=True, header_timeout_s=0.5, body_timeout_s=5.0)
+    # a 1 s deadline against requests 0.3 s apart: a slow answer on a loaded machine keeps 0.7 s of margin
+    base = make_live_server(as_served=True, header_timeout_s=1.0, body_timeout_s=5.0)
     sock = _connect(base)
     sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\n")
     first = sock.recv(65536)
     assert first.startswith(b"HTTP/1.1 200")
-    for _ in range(3):  # each response restarts the deadline: requests 0.3 s apart go on ...
+    for _ in range(5):  # each response restarts the deadline: 1.5 s of requests 0.3 s apart go on ...
         time.sleep(0.3)
         sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\n")
         assert sock.recv(65536).startswith(b"HTTP/1.1 200")
     sock.sendall(b"GET /health/live HTTP/1.1\r\nHost: t\r\n\r\nGET /health/live HTTP/1.1\r\nHost")
     data, seconds = _read_until_closed(sock, 5.0)  # ... a stalled one is not
-    assert data.startswith(b"HTTP/1.1 200") and data.count(b"HTTP/1.1") == 1 and seconds < 2.0
+    assert data.startswith(b"HTTP/1.1 200") and data.count(b"HTTP/1.1") == 1 and seconds < 3.0
     sock.close()
 
 
