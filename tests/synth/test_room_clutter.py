@@ -144,7 +144,7 @@ def test_floor_clutter_by_object_stands_next_to_an_object_without_overlap():
 
 
 def test_an_object_longer_than_the_room_is_left_out_not_a_crash():
-    """A wall spot for an object wider than the wall (a 600-scene unseen run hit it: `high - low < 0`)."""
+    """An object wider than the wall it is set against gets no spot (numpy raised `high - low < 0`)."""
     long_box = trimesh.creation.box([3.6, 0.5, 0.6])  # longer than either wall of a 3.2 m room
     chair = trimesh.creation.box([0.45, 0.8, 0.45])
     room = layout_room([(CHAIR, long_box, "fresh"), (CHAIR, chair, "fresh")], np.random.default_rng(0),
