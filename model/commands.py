@@ -81,6 +81,8 @@ def register(subparsers) -> None:
     t.add_argument("--proxy-size-tau", type=float, default=0.0,
                    help="multiply the proxy by the agreement of each training scan's box size with each CAD's real "
                    "size, exp(-ln(d_scan / d_cad)^2 / tau^2) (0: off)")
+    t.add_argument("--dropout", type=float, default=0.0,
+                   help="probability of zeroing each feature before the encoder's head while training (0: off)")
     t.add_argument("--ema", type=float, default=0.0,
                    help="keep, validate and save a moving average of the weights with this decay (0: off)")
     t.add_argument("--refit-scans", type=Path, default=None,
@@ -209,6 +211,7 @@ def run_train(args) -> int:
         mine_every=args.mine_every, schedule=args.schedule,
         warmup=args.warmup, flip=args.flip, partial=args.partial, temperature=args.temperature,
         target_temperature=args.target_temperature, ema=args.ema, refit=args.refit, views=args.views,
+        dropout=args.dropout,
     )
     if args.refit and args.refit_scans is None:
         raise SystemExit("cadret train: --refit needs --refit-scans DIR")

@@ -165,6 +165,8 @@ class Encoder(nn.Module):
         side = config.resolution // 8
         self.flat_dim = cin * side**3
         self.head = nn.Linear(self.flat_dim + config.scale_dim, config.embed_dim)
+        # a training-time regulariser (TrainConfig.dropout), not architecture: eval mode ignores it
+        self.feature_dropout = 0.0
         # channels-last 3-D convolutions are faster with oneDNN on CPU (docs/benchmarks/model.md);
         # load_state_dict and .to(device) keep this memory format
         self.to(memory_format=torch.channels_last_3d)
@@ -184,6 +186,8 @@ class Encoder(nn.Module):
         x = self.features(self.input_norm(x))  # (B, C, R/8, R/8, R/8)
         # flatten in (C, D, H, W) order whatever the memory format
         x = torch.cat([x.flatten(1), scale.to(x.dtype)], dim=1)  # (B, flat + scale_dim)
+        if self.training and self.feature_dropout:
+            x = F.dropout(x, self.feature_dropout)
         return F.normalize(self.head(x), dim=1)  # (B, E)
 
     def _check_inputs(self, occupancy: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

@@ -78,6 +78,9 @@ class TrainConfig:
         ema: > 0: validate, checkpoint and return an exponential moving average of the weights
             (and BatchNorm statistics) with this decay (``ema_update``), not the last step's; 0: off
             (not adopted: EXPERIMENTS.md).
+        dropout: probability of zeroing each flattened feature before the encoder's head while
+            training (``Encoder.feature_dropout``; eval mode and the served network are unaffected),
+            a regulariser against the student fitting its training scans and not others; 0: off.
         views: > 0: the weight of a self-supervised term (``view_loss``): up to B / 2 of the batch's
             CADs also enter as one of their scan-like partial views (``geometry.visibility``), each
             asked to pick its own CAD among the batch's, so a CAD seen in part embeds near the
@@ -112,6 +115,7 @@ class TrainConfig:
     ema: float = 0.0
     refit: float = 0.0
     views: float = 0.0
+    dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 2), ("k", 1), ("num_samples", 2), ("epochs", 0),
@@ -130,6 +134,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a probability in [0, 1], got {value!r}")
         if not (isinstance(self.ema, int | float) and not isinstance(self.ema, bool) and 0.0 <= self.ema < 1.0):
             raise ValueError(f"TrainConfig.ema must be a decay in [0, 1), got {self.ema!r}")
+        if not (isinstance(self.dropout, int | float) and not isinstance(self.dropout, bool)
+                and 0.0 <= self.dropout < 1.0):
+            raise ValueError(f"TrainConfig.dropout must be a probability in [0, 1), got {self.dropout!r}")
         if not (isinstance(self.views, int | float) and not isinstance(self.views, bool)
                 and math.isfinite(self.views) and self.views >= 0.0):
             raise ValueError(f"TrainConfig.views must be a weight >= 0, got {self.views!r}")
@@ -486,6 +493,7 @@ def train(
     device = config.resolve_device()
     torch.manual_seed(config.seed)
     encoder = Encoder(encoder_config or EncoderConfig("fast")).to(device)
+    encoder.feature_dropout = config.dropout
     saved_encoder = (resume or {}).get("encoder_config")  # states written before it was kept lack it
     if saved_encoder is not None and saved_encoder != encoder.config.to_dict():
         changed = sorted(k for k in saved_encoder if saved_encoder[k] != encoder.config.to_dict().get(k))
@@ -526,6 +534,8 @@ def train(
         rng.bit_generator.state = resume["rng"]
         gen.set_state(resume["generator"])
         torch.set_rng_state(resume["torch_rng"])
+        if resume.get("cuda_rng") is not None and device.type == "cuda":
+            torch.cuda.set_rng_state(resume["cuda_rng"])
         step, start_epoch, start_batch = resume["step"], resume["epoch"], resume["next_batch"]
         resume_order = resume["order"]
         bank = None if resume["bank"] is None else resume["bank"].to(device)
@@ -547,6 +557,7 @@ def train(
                 "step": step, "epoch": epoch,
                 "next_batch": next_batch, "order": order, "rng": rng.bit_generator.state,
                 "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state() if device.type == "cuda" else None,  # dropout's
                 "encoder": {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()},
                 "optimizer": optimizer.state_dict(),
                 "ema_encoder": None if average is None else {

@@ -327,7 +327,8 @@ def _weights(encoder) -> dict:
                                    {"flip": 0.5, "partial": 0.5, "objective": "listwise", "neighbours": 2},
                                    {"objective": "listwise", "neighbours": 2, "mine": 3, "mine_every": 3},
                                    {"objective": "listwise", "neighbours": 2, "ema": 0.6},
-                                   {"objective": "listwise", "neighbours": 2, "views": 0.5, "flip": 0.5}])
+                                   {"objective": "listwise", "neighbours": 2, "views": 0.5, "flip": 0.5},
+                                   {"objective": "listwise", "neighbours": 2, "dropout": 0.5}])
 def test_resumed_training_continues_exactly(tiny, extra):
     """Stopping after 5 steps and resuming to 7 gives the weights, losses and bank of 7 straight
     steps (the stop falls inside the second epoch: the saved batch order is used)."""
@@ -383,6 +384,42 @@ def test_views_term_reads_the_batch_cads_own_views_and_scores_their_cross_entrop
         TrainConfig(views=-1.0)
     with pytest.raises(ValueError, match="views"):
         train(scans, db, proxy, dataclasses.replace(cfg, views=0.5, bank_every=2), progress=False)
+
+
+def test_dropout_zeroes_head_features_in_training_only_and_changes_the_run(tiny):
+    """``dropout`` zeroes features before the head (and rescales the kept ones) in train mode;
+    in eval mode, as served, the encoder is the same function with or without it; training with
+    it is seeded (two runs agree) and differs from training without it."""
+    from model.encoder import Encoder, EncoderConfig
+
+    _, db, scans, proxy = tiny
+    torch.manual_seed(0)
+    enc = Encoder(EncoderConfig("fast", resolution=db.occupancy.shape[-1]))
+    x = torch.from_numpy(db.occupancy[:4].astype(np.float32))
+    s = torch.from_numpy(db.scale[:4].astype(np.float32))
+    enc.eval()
+    plain = enc(x, s)
+    enc.feature_dropout = 0.5
+    assert torch.equal(enc(x, s), plain)  # eval mode: untouched
+    seen = []
+    enc.head.register_forward_hook(lambda m, inp, out: seen.append(inp[0].detach().clone()))
+    enc.train()
+    enc(x, s)
+    enc.feature_dropout = 0.0
+    enc(x, s)
+    dropped, kept = seen
+    zero = dropped == 0
+    assert 0.3 < float((zero & (kept != 0)).float().sum() / (kept != 0).float().sum()) < 0.7
+    assert torch.allclose(dropped[~zero], 2.0 * kept[~zero])  # the kept ones scaled by 1 / (1 - p)
+    cfg = TrainConfig(batch_size=4, k=2, epochs=1, num_samples=50, device="cpu", objective="listwise",
+                      neighbours=2, max_steps=3)
+    base = train(scans, db, proxy, cfg, progress=False)
+    a = train(scans, db, proxy, dataclasses.replace(cfg, dropout=0.3), progress=False)
+    b = train(scans, db, proxy, dataclasses.replace(cfg, dropout=0.3), progress=False)
+    assert a.history["loss"] == b.history["loss"] != base.history["loss"]
+    assert a.encoder.training is False
+    with pytest.raises(ValueError, match="dropout"):
+        TrainConfig(dropout=1.0)
 
 
 def test_ema_returns_the_running_then_exponential_average_and_leaves_training_alone(tiny):
