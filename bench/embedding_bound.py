@@ -101,7 +101,9 @@ def main() -> int:
     p.add_argument("--transfer", nargs="+", default=None, metavar="DIR:SPLIT",
                    help="also refit the CAD vectors on --split's scans (from the checkpoint's, its scan "
                         "embeddings fixed) and score the learned stage with them on these scans")
-    p.add_argument("--no-fits", action="store_true", help="only the checkpoint and --transfer")
+    p.add_argument("--fits", nargs="+", choices=("sides", "free", "none"), default=["sides", "free"],
+                   help="sides: cads fixed and scans fixed; free: both free at each of --dims; none: only "
+                        "the checkpoint and --transfer")
     p.add_argument("--refit-lr", type=float, nargs="+", default=[0.001, 0.003])
     p.add_argument("--refit-steps", type=int, nargs="+", default=[30, 100])
     p.add_argument("--json", type=Path, default=None)
@@ -166,9 +168,10 @@ def main() -> int:
             fitted = scores(scans @ refit.T, teacher, val.gt, cats, retrieval_accuracy)
             served_side(f"CADs refit on {args.split}, lr {lr} x {steps} steps (median 1 - cos to the start "
                         f"{moved:.4f}; {args.split} {fitted})", refit)
-    if not args.no_fits:
+    if "sides" in args.fits:
         run("cads fixed", dim, cads=cads)
         run("scans fixed", dim, scans=scans)
+    if "free" in args.fits:
         for d in args.dims:
             run("free", d)
     print("\n| fit | dim | Top1 | Cat | top-1 = teacher's | in teacher's top 5 | final loss |")
