@@ -39,8 +39,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def fit(teacher, scans=None, cads=None, dim=128, steps=1500, lr=0.02, temperature=0.05,
         target_temperature=0.02, seed=0, init_cads=None):
     """Fits unit vectors (the free sides) so that softmax(S / temperature) matches
-    softmax(teacher / target_temperature) row by row; returns the fitted (Q, C) cosine matrix and
-    the final loss (and, with ``init_cads``, free CAD vectors that start there, the fitted CADs)."""
+    softmax(teacher / target_temperature) row by row (free CAD vectors start at ``init_cads``
+    when given); returns the fitted (Q, C) cosine matrix, the final loss and the CAD vectors."""
     import torch
 
     g = torch.Generator().manual_seed(seed)
@@ -70,9 +70,7 @@ def fit(teacher, scans=None, cads=None, dim=128, steps=1500, lr=0.02, temperatur
         sched.step()
     with torch.no_grad():
         uu, vv = sides()
-        if init_cads is not None:
-            return (uu @ vv.T).numpy(), float(loss), vv.numpy()
-        return (uu @ vv.T).numpy(), float(loss)
+        return (uu @ vv.T).numpy(), float(loss), vv.numpy()
 
 
 def scores(matrix, teacher, gt, categories, retrieval_accuracy):
@@ -135,7 +133,7 @@ def main() -> int:
 
     def run(name, d, **kw):
         t0 = time.perf_counter()
-        m, loss = fit(teacher, dim=d, steps=args.steps, **kw)
+        m, loss, _ = fit(teacher, dim=d, steps=args.steps, **kw)
         rows.append((name, d, scores(m, teacher, val.gt, cats, retrieval_accuracy), round(loss, 4)))
         print(f"  {name:>12} d={d}: {rows[-1][2]} loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
