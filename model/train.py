@@ -81,7 +81,7 @@ class TrainConfig:
         dropout: probability of zeroing each flattened feature before the encoder's head while
             training (``Encoder.feature_dropout``; eval mode and the served network are unaffected),
             a regulariser against the student fitting its training scans and not others; 0: off
-            (not adopted: it widened the candidates, the real scene did not follow: EXPERIMENTS.md).
+            (not adopted: EXPERIMENTS.md).
         views: > 0: the weight of a self-supervised term (``view_loss``): up to B / 2 of the batch's
             CADs also enter as one of their scan-like partial views (``geometry.visibility``), each
             asked to pick its own CAD among the batch's, so a CAD seen in part embeds near the
