@@ -26,6 +26,7 @@ top-1 is the teacher's (and within the teacher's top 5).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def fit(teacher, scans=None, cads=None, dim=128, steps=1500, lr=0.02, temperature=0.05,
@@ -73,8 +75,10 @@ def fit(teacher, scans=None, cads=None, dim=128, steps=1500, lr=0.02, temperatur
         return (uu @ vv.T).numpy(), float(loss), vv.numpy()
 
 
-def scores(matrix, teacher, gt, categories, retrieval_accuracy):
+def scores(matrix, teacher, gt, categories):
     """Top1 against the ground truth, Cat (the top-1's category is the first GT CAD's), agreement."""
+    from model.ranking import retrieval_accuracy
+
     s = retrieval_accuracy(matrix, gt)
     top = matrix.argmax(axis=1)
     cat = float(np.mean(categories[top] == categories[gt[:, 0]]))
@@ -108,40 +112,36 @@ def main() -> int:
     args = p.parse_args()
 
     import torch
+    from student_fit import teacher_and_student
 
     from model.checkpoint import load_checkpoint
     from model.data import load_cad_database, read_validation
     from model.encoder import embed_numpy
-    from model.proxy import ProxyCache, ProxyConfig, combine
-    from model.ranking import retrieval_accuracy
+    from model.proxy import ProxyCache, ProxyConfig
+    from model.ranking import rank_from_scores, ranked_hits, retrieval_accuracy
 
     torch.set_num_threads(args.threads)
     encoder = load_checkpoint(args.checkpoint).encoder.eval()
     database = load_cad_database(args.cads, args.voxel_cache)
     config = ProxyConfig(weight_percep=args.proxy_weights[0], weight_geo=args.proxy_weights[1])
-    val = read_validation(args.scans, database, args.split)
-    comps = ProxyCache(args.proxy_cache).components(val.scans.proxy_objects(), database.proxy_objects(),
-                                                    config, name=f"P-{args.split}")
-    teacher = combine(comps, config, "combined").astype(np.float32)
+    val, teacher, scans = teacher_and_student(encoder, database, args.scans, ProxyCache(args.proxy_cache),
+                                              config, args.split)
     cats = np.asarray(database.categories)
     dim = encoder.config.embed_dim
     cads = embed_numpy(encoder, database.occupancy, database.scale, 128, "cpu")
-    scans = embed_numpy(encoder, val.scans.occupancy, val.scans.scale, 128, "cpu")
-    rows = [("teacher", "-", scores(teacher, teacher, val.gt, cats, retrieval_accuracy), None),
-            ("checkpoint", dim, scores(scans @ cads.T, teacher, val.gt, cats, retrieval_accuracy), None)]
+    rows = [("teacher", "-", scores(teacher, teacher, val.gt, cats), None),
+            ("checkpoint", dim, scores(scans @ cads.T, teacher, val.gt, cats), None)]
     print(f"{args.checkpoint}, {args.split}: {len(val)} scans x {len(database)} CADs", flush=True)
 
     def run(name, d, **kw):
         t0 = time.perf_counter()
         m, loss, _ = fit(teacher, dim=d, steps=args.steps, **kw)
-        rows.append((name, d, scores(m, teacher, val.gt, cats, retrieval_accuracy), round(loss, 4)))
+        rows.append((name, d, scores(m, teacher, val.gt, cats), round(loss, 4)))
         print(f"  {name:>12} d={d}: {rows[-1][2]} loss {loss:.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
     for row in rows:
         print(f"  {row[0]:>12} d={row[1]}: {row[2]}", flush=True)
     if args.transfer:
-        from model.ranking import rank_from_scores, ranked_hits
-
         sets = []
         for spec in args.transfer:
             folder, _, split = spec.rpartition(":")
@@ -160,10 +160,10 @@ def main() -> int:
             print(f"  {tag}: " + "; ".join(parts), flush=True)
 
         served_side("checkpoint", cads)
-        for lr, steps in ((lr, n) for lr in args.refit_lr for n in args.refit_steps):
+        for lr, steps in itertools.product(args.refit_lr, args.refit_steps):
             _, loss, refit = fit(teacher, scans=scans, steps=steps, lr=lr, init_cads=cads)
             moved = float(np.median(1.0 - (refit * cads).sum(axis=1)))
-            fitted = scores(scans @ refit.T, teacher, val.gt, cats, retrieval_accuracy)
+            fitted = scores(scans @ refit.T, teacher, val.gt, cats)
             served_side(f"CADs refit on {args.split}, lr {lr} x {steps} steps (median 1 - cos to the start "
                         f"{moved:.4f}; {args.split} {fitted})", refit)
     if "sides" in args.fits:

@@ -21,6 +21,19 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def teacher_and_student(encoder, database, scans_dir, cache, config, split):
+    """Returns a split's ``ValidationSet``, the teacher's (Q, C) combined proxy over the whole
+    database (float32) and the checkpoint's (Q, E) scan embeddings."""
+    from model.data import read_validation
+    from model.encoder import embed_numpy
+    from model.proxy import combine
+
+    val = read_validation(scans_dir, database, split)
+    comps = cache.components(val.scans.proxy_objects(), database.proxy_objects(), config, name=f"P-{split}")
+    teacher = combine(comps, config, "combined").astype(np.float32)
+    return val, teacher, embed_numpy(encoder, val.scans.occupancy, val.scans.scale, 128, "cpu")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -35,9 +48,9 @@ def main() -> int:
     import torch
 
     from model.checkpoint import load_checkpoint
-    from model.data import load_cad_database, read_validation
+    from model.data import load_cad_database
     from model.encoder import embed_numpy
-    from model.proxy import ProxyCache, ProxyConfig, combine
+    from model.proxy import ProxyCache, ProxyConfig
     from model.ranking import retrieval_accuracy
 
     torch.set_num_threads(args.threads)
@@ -48,10 +61,8 @@ def main() -> int:
     cache = ProxyCache(args.proxy_cache)
     print(f"{args.checkpoint}: {len(database)} CADs, proxy weights {tuple(args.proxy_weights)}")
     for split in ("train", "val"):
-        val = read_validation(args.scans, database, split)
-        comps = cache.components(val.scans.proxy_objects(), database.proxy_objects(), config, name=f"P-{split}")
-        teacher = combine(comps, config, "combined")  # (Q, C)
-        student = embed_numpy(encoder, val.scans.occupancy, val.scans.scale, 128, "cpu") @ cads.T
+        val, teacher, emb = teacher_and_student(encoder, database, args.scans, cache, config, split)
+        student = emb @ cads.T
         s, t = retrieval_accuracy(student, val.gt), retrieval_accuracy(teacher, val.gt)
         s_top = student.argmax(axis=1)
         t_top5 = np.argsort(-teacher, axis=1, kind="stable")[:, :5]
